@@ -1,0 +1,82 @@
+"""The ``stars`` command line: one verb per pipeline stage.
+
+This is the one place that wires all parts together. Each verb lives in its own module, which
+is imported only when that verb runs, so ``stars --help`` and ``import stars`` stay light.
+A verb module provides ``add_arguments(parser)`` and ``run(args) -> int``.
+
+User mistakes raise :class:`stars.errors.UserError`; they are printed on one line as
+``stars <verb>: error: ...`` and exit with code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# verb -> (module, one-line help)
+VERBS: dict[str, tuple[str, str]] = {
+    "quickstart": ("evaluation.quickstart", "generate, pretrain and evaluate end to end on a small budget"),
+    "generate": ("sim.generate", "simulate labelled crowds from the scenario catalogue into a store"),
+    "merge": ("stars.commands.merge", "join generated shards into one store"),
+    "import": ("stars.commands.importer", "import trajectories (csv, navwareset, eth-ucy) into a store"),
+    "info": ("stars.commands.info", "print what a store holds"),
+    "pretrain": ("stars.train", "pretrain a STARS graph VAE on one or more stores"),
+    "encode": ("stars.encode", "write frozen per-node latents of a store"),
+    "evaluate": ("evaluation.cli", "probe frozen latents against baselines and write a report"),
+    "tune": ("evaluation.tune", "hyper-parameter search (Optuna, optional extra)"),
+    "view": ("stars.viewer.cli", "write a rerun recording of a scene (viz extra)"),
+    "scenarios": ("scenarios.cli", "list the scenario catalogue"),
+}
+
+
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    parser = argparse.ArgumentParser(
+        prog="stars",
+        description="STARS: labelled multi-agent interaction data, graph VAE pretraining and probes.",
+    )
+    from stars import __version__
+
+    parser.add_argument("--version", action="version", version=f"stars {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    subparsers = {}
+    for verb, (_, help_text) in VERBS.items():
+        subparsers[verb] = sub.add_parser(verb, help=help_text, description=help_text)
+    return parser, subparsers
+
+
+def main(argv: list[str] | None = None) -> int:
+    from stars.errors import UserError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser, subparsers = build_parser()
+    # Only the chosen verb's module is imported (and only it adds its arguments).
+    verb = next((a for a in argv if not a.startswith("-")), None)
+    if verb in VERBS:
+        module_name = VERBS[verb][0]
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as e:
+            if e.name and module_name.startswith(e.name):
+                print(f"stars {verb}: error: this verb is not available in this build "
+                      f"({module_name} missing)", file=sys.stderr)
+                return 2
+            raise
+        module.add_arguments(subparsers[verb])
+    args = parser.parse_args(argv)
+    if args.verb is None:
+        parser.print_help()
+        return 0
+    try:
+        rc = module.run(args)
+    except UserError as e:
+        print(f"stars {args.verb}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"stars {args.verb}: interrupted; no partial output was kept", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
