@@ -1,0 +1,316 @@
+"""Graph construction: STARS edge features, the edge mask, headings, resampling, the scaler.
+
+Definitions (paper Sec. 3.1, Eq. 1; Appendix B.1.2). For every ordered pair ``i != j`` and
+step ``t`` where both agents are valid, the edge ``e_ij,t`` holds the pose of ``j`` in ``i``'s
+body frame and its per-step backward differences::
+
+    [dx, dy, cos dtheta, sin dtheta, d(dx), d(dy), d(cos dtheta), d(sin dtheta)]
+
+with ``(dx, dy) = R(-theta_i) (p_j - p_i)`` and ``dtheta = theta_j - theta_i``. A delta is zero
+at the first step of each contiguous co-valid segment of the pair, so an agent that leaves and
+re-enters contributes no jump across the gap. The edge mask is
+``M[i, j, t] = m[i, t] m[j, t] [i != j]``; features are zero wherever ``M`` is false.
+
+Everything is vectorised over any leading batch axes, pairs and steps (no Python loops).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stars.errors import UserError
+
+EDGE_DIM = 8
+EDGE_CHANNELS = ("dx", "dy", "cos_dtheta", "sin_dtheta", "d_dx", "d_dy", "d_cos_dtheta", "d_sin_dtheta")
+
+
+def edge_mask(valid: np.ndarray) -> np.ndarray:
+    """``valid [..., N, T]`` -> edge mask ``M [..., N, N, T]`` (``m_i m_j [i != j]``)."""
+    valid = np.asarray(valid, dtype=bool)
+    n = valid.shape[-2]
+    m = valid[..., :, None, :] & valid[..., None, :, :]
+    m &= ~np.eye(n, dtype=bool)[:, :, None]
+    return m
+
+
+def edge_features(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edge features and mask of a window (or a batch of windows).
+
+    Args:
+        tracks: ``[..., N, T, 3]`` x, y, heading in one world frame.
+        valid: ``[..., N, T]`` valid mask.
+
+    Returns:
+        ``feats [..., N, N, T, 8]`` float32, entry ``[i, j]`` = j seen from i, and
+        ``mask [..., N, N, T]`` bool.
+    """
+    tracks = np.asarray(tracks, dtype=np.float32)
+    valid = np.asarray(valid, dtype=bool)
+    lead = valid.shape[:-2]
+    if not lead:
+        return _edge_features_window(tracks, valid)
+    # Window by window: the per-window temporaries stay in cache, which is several times
+    # faster than one pass over a large batch (the work is memory-bound).
+    n, t = valid.shape[-2:]
+    flat_tracks = tracks.reshape((-1, n, t, 3))
+    flat_valid = valid.reshape((-1, n, t))
+    feats = np.empty((flat_valid.shape[0], n, n, t, EDGE_DIM), np.float32)
+    mask = np.empty((flat_valid.shape[0], n, n, t), bool)
+    for b in range(flat_valid.shape[0]):
+        feats[b], mask[b] = _edge_features_window(flat_tracks[b], flat_valid[b])
+    return feats.reshape(lead + feats.shape[1:]), mask.reshape(lead + mask.shape[1:])
+
+
+def _edge_features_window(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One window: ``tracks [N, T, 3]``, ``valid [N, T]``.
+
+    Planar quantities are complex numbers: with ``p = x + iy`` and ``z = exp(i theta)``, the
+    pose of j in i's frame is ``(p_j - p_i) conj(z_i)`` (= dx + i dy) and
+    ``z_j conj(z_i)`` (= cos dtheta + i sin dtheta). A complex64 array viewed as float32 is
+    exactly the interleaved channel layout ``[dx, dy, cos, sin, ...]``.
+    """
+    mask = edge_mask(valid)
+    p = (tracks[..., 0] + 1j * tracks[..., 1]).astype(np.complex64)
+    th = tracks[..., 2]
+    z = (np.cos(th) + 1j * np.sin(th)).astype(np.complex64)
+    mf = mask.astype(np.float32)
+    zi_conj = np.conj(z)[:, None, :] * mf  # masked: invalid pairs become exactly zero
+    rel = p[None, :, :] - p[:, None, :]
+    rel *= zi_conj
+    rot = z[None, :, :] * zi_conj
+    # Backward differences; zero at the first step of each co-valid segment.
+    step_ok = mf[..., 1:] * mf[..., :-1]
+    out = np.empty(mask.shape + (4,), np.complex64)
+    out[..., 0] = rel
+    out[..., 1] = rot
+    out[..., 0, 2:] = 0
+    d = rel[..., 1:] - rel[..., :-1]
+    d *= step_ok
+    out[..., 1:, 2] = d
+    d = rot[..., 1:] - rot[..., :-1]
+    d *= step_ok
+    out[..., 1:, 3] = d
+    return out.view(np.float32), mask
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to ``[-pi, pi)``."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def headings_from_motion(xy: np.ndarray, valid: np.ndarray, min_step: float = 0.03) -> np.ndarray:
+    """Headings for agents recorded without one, from their motion.
+
+    Rule: at a step ``t`` whose previous step is also valid and where the agent moved at least
+    ``min_step`` metres since it, the heading is the direction of that displacement
+    (``atan2`` of ``p_t - p_{t-1}``). Elsewhere (standing still, first step of a segment) the
+    last such heading is held; steps before the agent's first movement take its first
+    movement heading; an agent that never moves gets heading 0. Displacements are never taken
+    across an invalid gap. Invalid steps get 0.
+
+    Args:
+        xy: ``[..., N, T, 2]`` positions in metres.
+        valid: ``[..., N, T]`` valid mask.
+        min_step: minimum displacement per step (m) that counts as motion; scale it with the
+            sampling rate (0.03 m is 0.15 m/s at 5 Hz).
+
+    Returns:
+        ``[..., N, T]`` headings in radians.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    t = valid.shape[-1]
+    d = np.zeros_like(xy)
+    d[..., 1:, :] = xy[..., 1:, :] - xy[..., :-1, :]
+    both = np.zeros_like(valid)
+    both[..., 1:] = valid[..., 1:] & valid[..., :-1]
+    moving = both & (np.hypot(d[..., 0], d[..., 1]) >= min_step)
+    raw = np.arctan2(d[..., 1], d[..., 0])
+    idx = np.where(moving, np.arange(t), -1)
+    last = np.maximum.accumulate(idx, axis=-1)  # last moving step at or before t
+    first = np.where(moving.any(axis=-1), np.argmax(moving, axis=-1), 0)[..., None]
+    src = np.where(last >= 0, last, first)
+    heading = np.take_along_axis(raw, src, axis=-1)
+    heading = np.where(moving.any(axis=-1, keepdims=True), heading, 0.0)
+    return np.where(valid, heading, 0.0)
+
+
+def _interp_at(tracks: np.ndarray, valid: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample ``tracks [N, T, 3]`` at fractional step positions ``pos [T']``.
+
+    Linear in x, y; shortest arc in heading. A sample is valid only if both neighbouring
+    input steps are valid (or it falls exactly on a valid step), so gaps are never bridged.
+    """
+    tracks = np.asarray(tracks, dtype=np.float64)
+    valid = np.asarray(valid, dtype=bool)
+    t = tracks.shape[-2]
+    pos = np.asarray(pos, dtype=np.float64)
+    inside = (pos >= -1e-9) & (pos <= t - 1 + 1e-9)
+    p = np.clip(pos, 0, t - 1)
+    lo = np.clip(np.floor(p + 1e-9).astype(np.int64), 0, t - 1)
+    hi = np.minimum(lo + 1, t - 1)
+    frac = np.clip(p - lo, 0.0, 1.0)
+    exact = frac < 1e-9
+    a, b = tracks[..., lo, :], tracks[..., hi, :]
+    xy = a[..., :2] + frac[:, None] * (b[..., :2] - a[..., :2])
+    th = wrap_angle(a[..., 2] + frac * wrap_angle(b[..., 2] - a[..., 2]))
+    ok = inside & valid[..., lo] & (exact | valid[..., hi])
+    out = np.concatenate([xy, th[..., None]], axis=-1)
+    out = np.where(ok[..., None], out, 0.0)
+    return out.astype(np.float32), ok
+
+
+def resample(
+    tracks: np.ndarray,
+    valid: np.ndarray,
+    rate_in: float,
+    rate_out: float,
+    t0: float = 0.0,
+    num_steps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a window to another rate.
+
+    Input step ``s`` is at time ``s / rate_in``; output step ``k`` at ``t0 + k / rate_out``
+    (``t0`` relative to the input's first step). By default the output covers the input's
+    span: ``num_steps = floor((T - 1) * rate_out / rate_in) + 1``.
+
+    Args:
+        tracks: ``[N, T, 3]``; valid: ``[N, T]``.
+
+    Returns:
+        ``tracks [N, T', 3]`` float32 and ``valid [N, T']``.
+    """
+    if rate_in <= 0 or rate_out <= 0:
+        raise ValueError(f"rates must be positive, got rate_in={rate_in}, rate_out={rate_out}")
+    t = np.asarray(tracks).shape[-2]
+    if num_steps is None:
+        num_steps = int(np.floor((t - 1 - t0 * rate_in) * rate_out / rate_in + 1e-9)) + 1
+    pos = (t0 + np.arange(num_steps) / rate_out) * rate_in
+    return _interp_at(tracks, valid, pos)
+
+
+def resample_to_steps(tracks: np.ndarray, valid: np.ndarray, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Resample a window to ``num_steps`` equally spaced steps over the same time span.
+
+    This is the paper's unification of window lengths (SNS: 20 -> 40 steps) for STARS-Ho.
+    """
+    t = np.asarray(tracks).shape[-2]
+    if num_steps == t:
+        return np.asarray(tracks, np.float32), np.asarray(valid, bool)
+    pos = np.linspace(0.0, t - 1, num_steps) if num_steps > 1 else np.zeros(1)
+    return _interp_at(tracks, valid, pos)
+
+
+@dataclass
+class EdgeScaler:
+    """Per-channel standard scaler of edge features, fitted on valid (masked) training edges.
+
+    Statistics are accumulated in float64 sums so that ``partial_fit`` over a stream of
+    batches equals one ``fit`` over their union. Channels with (near) zero variance are
+    divided by 1.
+    """
+
+    count: float = 0.0
+    sum: np.ndarray | None = None
+    sumsq: np.ndarray | None = None
+
+    def partial_fit(self, feats: np.ndarray, mask: np.ndarray) -> EdgeScaler:
+        f = np.asarray(feats, dtype=np.float64)[np.asarray(mask, dtype=bool)]  # [E, 8]
+        if self.sum is None:
+            self.sum = np.zeros(EDGE_DIM)
+            self.sumsq = np.zeros(EDGE_DIM)
+        self.count += f.shape[0]
+        self.sum += f.sum(axis=0)
+        self.sumsq += np.square(f).sum(axis=0)
+        return self
+
+    def fit(self, feats: np.ndarray, mask: np.ndarray) -> EdgeScaler:
+        self.count, self.sum, self.sumsq = 0.0, None, None
+        return self.partial_fit(feats, mask)
+
+    @property
+    def fitted(self) -> bool:
+        return self.sum is not None and self.count > 0
+
+    @property
+    def mean(self) -> np.ndarray:
+        self._check()
+        return (self.sum / self.count).astype(np.float32)
+
+    @property
+    def std(self) -> np.ndarray:
+        self._check()
+        var = np.maximum(self.sumsq / self.count - np.square(self.sum / self.count), 0.0)
+        std = np.sqrt(var)
+        return np.where(std > 1e-8, std, 1.0).astype(np.float32)
+
+    def _check(self):
+        if not self.fitted:
+            raise ValueError("EdgeScaler is not fitted (no valid edges seen)")
+
+    def transform(self, feats, mask):
+        """Scale ``feats [..., 8]``; entries where ``mask [...]`` is false stay zero.
+
+        Works on numpy arrays and torch tensors alike (returns the same kind).
+        """
+        mean, std = self.mean, self.std
+        if hasattr(feats, "new_tensor"):  # torch
+            m, s = feats.new_tensor(mean), feats.new_tensor(std)
+            return ((feats - m) / s) * mask[..., None].to(feats.dtype)
+        return (((np.asarray(feats) - mean) / std) * np.asarray(mask)[..., None]).astype(np.float32)
+
+    def to_dict(self) -> dict:
+        self._check()
+        return {
+            "kind": "stars.EdgeScaler",
+            "channels": list(EDGE_CHANNELS),
+            "count": self.count,
+            "sum": self.sum.tolist(),
+            "sumsq": self.sumsq.tolist(),
+            "mean": self.mean.tolist(),
+            "std": self.std.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "scaler") -> EdgeScaler:
+        try:
+            if d.get("kind") != "stars.EdgeScaler":
+                raise KeyError("kind")
+            sc = cls(count=float(d["count"]), sum=np.asarray(d["sum"], np.float64),
+                     sumsq=np.asarray(d["sumsq"], np.float64))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise UserError(f"{where}: not a STARS edge scaler (bad or missing field {e})") from None
+        if sc.sum.shape != (EDGE_DIM,) or sc.sumsq.shape != (EDGE_DIM,) or sc.count <= 0:
+            raise UserError(f"{where}: edge scaler has wrong shapes or no data")
+        return sc
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write as JSON, atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as f:
+                json.dump(self.to_dict(), f, indent=1)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> EdgeScaler:
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise UserError(f"{path}: scaler file not found") from None
+        except (OSError, json.JSONDecodeError) as e:
+            raise UserError(f"{path}: cannot read scaler ({e})") from None
+        return cls.from_dict(d, where=str(path))
