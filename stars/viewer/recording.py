@@ -38,7 +38,6 @@ def blueprint(with_latents: bool):
 def open_recording(path: str | os.PathLike, name: str, with_latents: bool = False):
     """Yield a ``RecordingStream`` saving to a temporary file beside ``path``, renamed when done.
 
-    The recording id is derived from ``name``, so the same request names the same recording.
     If the body raises, the temporary file is removed and ``path`` is left as it was.
     """
     rr = require_rerun()
@@ -46,7 +45,7 @@ def open_recording(path: str | os.PathLike, name: str, with_latents: bool = Fals
     if not path.parent.exists():
         raise UserError(f"{path}: folder {path.parent} does not exist")
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid5(uuid.NAMESPACE_URL, f"stars:{name}"))
+    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
     try:
         rec.save(tmp, default_blueprint=blueprint(with_latents))
         rec.send_recording_name(name)

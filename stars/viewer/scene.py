@@ -18,7 +18,7 @@ windows (each window may have its own ``N``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -162,7 +162,7 @@ def window_frames(
         ri, hj = np.flatnonzero(is_robot), np.flatnonzero(people)
         d = np.linalg.norm(xy[ri][:, None] - xy[hj][None, :], axis=-1)  # [R, H, T]
         both = valid[ri][:, None] & valid[hj][None, :]
-        f.min_dist = _nan_reduce(d.reshape(-1, t), both.reshape(-1, t), np.min)[keep]
+        f.min_dist = _nan_reduce(d.reshape(-1, t), both.reshape(-1, t), np.nanmin)[keep]
     else:
         f.min_dist = np.full(int(keep.sum()), np.nan)
     v = speeds(xy, valid, sc.rate)
@@ -170,7 +170,7 @@ def window_frames(
         f.speed_robot = v[np.flatnonzero(is_robot)[0]][keep]
     else:
         f.speed_robot = np.full(int(keep.sum()), np.nan)
-    f.speed_people = _nan_reduce(v[people], valid[people], np.mean)[keep] if people.any() else np.full(int(keep.sum()), np.nan)
+    f.speed_people = _nan_reduce(v[people], valid[people], np.nanmean)[keep] if people.any() else np.full(int(keep.sum()), np.nan)
     return f
 
 
@@ -202,19 +202,77 @@ def concat(frames: list[Frames]) -> Frames:
     )
 
 
+EPISODE_KEY = "viewer_episode"
+"""Meta key the viewer adds to arranged windows: the episode a window belongs to."""
+EPISODE_GAP = 1.0
+"""Seconds of timeline left empty between two episodes of one group."""
+
+
+def episode_of(sc: Scenario) -> str:
+    """The episode (one continuous recording or rollout) a window was cut from.
+
+    ``meta["episode"]`` when the producer wrote one, else ``meta["source"]`` (the importers'
+    source file or track) and, where windows are cut around an ego person (ETH/UCY),
+    ``meta["ego_id"]``; else the empty string (the whole group is one episode).
+    """
+    meta = sc.meta
+    if EPISODE_KEY in meta:
+        return str(meta[EPISODE_KEY])
+    if "episode" in meta:
+        return str(meta["episode"])
+    key = str(meta.get("source", ""))
+    if "ego_id" in meta:
+        key += f"/ego{meta['ego_id']}"
+    return key
+
+
+def arrange(windows: list[Scenario]) -> list[Scenario]:
+    """Put the windows of one group on one timeline: by episode, then by ``t0``.
+
+    Windows of one episode keep their ``t0``. A group holding several episodes (e.g. several
+    trials of one scene, each with its own clock) plays them one after another: each later
+    episode is shifted to start :data:`EPISODE_GAP` seconds after the previous one ends. The
+    returned copies carry their episode in ``meta[EPISODE_KEY]``.
+
+    Windows without episode metadata that share a ``t0`` (the simulator writes one rollout per
+    window, each at ``t0 = 0``) become one episode each, played one after another.
+    """
+    episodes: dict[str, list[Scenario]] = {}
+    for sc in windows:
+        episodes.setdefault(episode_of(sc), []).append(sc)
+    # Windows that share a start time cannot be cuts of one clock (e.g. one rollout per
+    # window, all at t0 = 0): each is then an episode of its own.
+    for key in [k for k, ws in episodes.items() if len({w.t0 for w in ws}) < len(ws)]:
+        for k, w in enumerate(episodes.pop(key)):
+            episodes[f"{key}#{k}"] = [w]
+    ordered = sorted(episodes, key=lambda k: (min(w.t0 for w in episodes[k]), k))
+    out, end = [], None
+    for key in ordered:
+        ws = episodes[key]
+        ws = sorted(ws, key=lambda w: w.t0)
+        start = ws[0].t0
+        shift = 0.0 if end is None else max(0.0, end + EPISODE_GAP - start)
+        for w in ws:
+            out.append(replace(w, t0=w.t0 + shift, meta={**w.meta, EPISODE_KEY: key}))
+        end = max(w.t0 + w.duration for w in out[-len(ws):])
+    return out
+
+
 def playback_keep(windows: list[Scenario]) -> list[np.ndarray]:
     """Which steps of each window to play so that consecutive windows tile the timeline.
 
-    ``windows`` are in time order (``t0``); a window plays from its ``t0`` up to the next
-    window's ``t0`` (overlapping windows hand over), the last one to its end.
+    ``windows`` are arranged (:func:`arrange`). The first window of an episode plays whole;
+    each later one plays only its steps after the end of the one before, so sliding windows
+    hand over at the previous window's end and every step shown has its full trail behind it
+    in the window it comes from.
     """
-    out = []
-    for w, sc in enumerate(windows):
+    out, episode, shown_until = [], None, -np.inf
+    for sc in windows:
         times = sc.t0 + np.arange(sc.num_steps) / sc.rate
-        if w + 1 < len(windows):
-            out.append(times < windows[w + 1].t0 - 0.5 / sc.rate)
-        else:
-            out.append(np.ones(sc.num_steps, bool))
+        if episode_of(sc) != episode:
+            episode, shown_until = episode_of(sc), -np.inf
+        out.append(times > shown_until)
+        shown_until = max(shown_until, sc.t0 + (sc.num_steps - 0.5) / sc.rate)
     return out
 
 
@@ -225,11 +283,19 @@ def log_static(rec, info: DatasetInfo, windows: list[Scenario]) -> None:
     walls = np.concatenate([sc.walls for sc in windows]) if windows else np.zeros((0, 4), np.float32)
     if len(walls):
         walls = np.unique(walls, axis=0)
-        rec.log(style.WALLS, rr.LineStrips2D(walls.reshape(-1, 2, 2), colors=style.WALL_COLOR,
-                                             radii=0.05, draw_order=10.0), static=True)
+        rec.log(style.WALLS, rr.LineStrips2D(style.to_view(walls.reshape(-1, 2, 2)), colors=style.WALL_COLOR,
+                                             radii=0.05, draw_order=style.DRAW_ORDER["walls"]), static=True)
     rec.log(style.AGENTS, style.annotation_context(style.agent_type_classes(info.agent_types)), static=True)
     for name, vocab in info.node_label_vocabs.items():
         rec.log(style.label_path(name), style.annotation_context(style.label_classes(vocab)), static=True)
+    style.log_draw_orders(rec, list(info.node_label_vocabs))
+    log_series_styles(rec)
+
+
+def log_series_styles(rec) -> None:
+    """Names and colours of the plotted series (static)."""
+    import rerun as rr
+
     rec.log(style.PLOT_DISTANCE, rr.SeriesLines(names="min robot-person distance (m)", colors=style.ROBOT_COLOR), static=True)
     rec.log(style.PLOT_SPEED_ROBOT, rr.SeriesLines(names="robot speed (m/s)", colors=style.ROBOT_COLOR), static=True)
     rec.log(style.PLOT_SPEED_PEOPLE, rr.SeriesLines(names="mean pedestrian speed (m/s)",
@@ -251,23 +317,23 @@ def log_frames(rec, info: DatasetInfo, f: Frames) -> None:
 
     index = [rr.TimeColumn(style.TIMELINE, duration=f.times)]
     text = np.char.mod("%d", f.agent)
+    pos = style.to_view(f.pos)
     rec.send_columns(style.AGENTS, indexes=index, columns=rr.Points2D.columns(
-        positions=f.pos, radii=f.radius, class_ids=f.tau.astype(np.uint16), labels=text,
-        draw_order=np.full(len(f.pos), 30.0, np.float32),
+        positions=pos, radii=f.radius, class_ids=f.tau.astype(np.uint16), labels=text,
     ).partition(f.n_agents))
-    vec = style.HEADING_LENGTH * np.stack([np.cos(f.heading), np.sin(f.heading)], axis=-1).astype(np.float32)
+    vec = style.to_view(style.HEADING_LENGTH * np.stack([np.cos(f.heading), np.sin(f.heading)], axis=-1))
     rec.send_columns(style.HEADINGS, indexes=index, columns=rr.Arrows2D.columns(
-        origins=f.pos, vectors=vec, colors=np.tile(np.array([[40, 40, 40, 255]], np.uint8), (len(vec), 1)),
+        origins=pos, vectors=vec, colors=np.tile(np.array([[40, 40, 40, 255]], np.uint8), (len(vec), 1)),
         radii=np.full(len(vec), 0.04, np.float32),
     ).partition(f.n_agents))
     trail_colors = np.array(
         [style.ROBOT_COLOR + (style.TRAIL_ALPHA,) if name == "robot" else (120, 120, 120, style.TRAIL_ALPHA)
          for name in info.agent_types], np.uint8)
     rec.send_columns(style.TRAILS, indexes=index, columns=rr.LineStrips2D.columns(
-        strips=f.trails, colors=trail_colors[f.tau], radii=np.full(len(f.trails), 0.03, np.float32),
+        strips=style.to_view(f.trails), colors=trail_colors[f.tau], radii=np.full(len(f.trails), 0.03, np.float32),
     ).partition(f.n_agents))
     rec.send_columns(style.GRAPH, indexes=index, columns=rr.LineStrips2D.columns(
-        strips=f.edges, radii=f.edge_radius,
+        strips=style.to_view(f.edges), radii=f.edge_radius,
         colors=np.tile(np.array([style.GRAPH_COLOR], np.uint8), (len(f.edges), 1)),
     ).partition(f.n_edges))
 
@@ -281,8 +347,7 @@ def log_frames(rec, info: DatasetInfo, f: Frames) -> None:
         lengths = np.bincount(step_of[has], minlength=len(f.times))
         halo = f.radius[has] + style.HALO_STEP * (len(names) - depth)
         rec.send_columns(style.label_path(name), indexes=index, columns=rr.Points2D.columns(
-            positions=f.pos[has], radii=halo, class_ids=lab[has].astype(np.uint16),
-            draw_order=np.full(int(has.sum()), 20.0 + depth, np.float32),
+            positions=pos[has], radii=halo, class_ids=lab[has].astype(np.uint16),
         ).partition(lengths))
 
     _send_scalar(rec, style.PLOT_DISTANCE, f.times, f.min_dist)
@@ -295,7 +360,7 @@ def log_scene(rec, info: DatasetInfo, windows: list[Scenario], attention: list[n
     """Log ``windows`` (in time order) as one scene; returns the frames that were sent.
 
     With ``play_all`` every step of every window is sent; otherwise consecutive windows hand
-    over at the next window's ``t0`` (see :func:`playback_keep`).
+    over at the previous window's end (see :func:`playback_keep`).
     """
     keeps = [np.ones(sc.num_steps, bool) for sc in windows] if play_all else playback_keep(windows)
     att = attention if attention is not None else [None] * len(windows)
