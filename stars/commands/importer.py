@@ -1,0 +1,52 @@
+"""``stars import <format>``: import recorded trajectories into a store.
+
+Formats: ``csv`` (:mod:`stars.datasets.csv`), ``navwareset`` (:mod:`stars.datasets.navwareset`),
+``eth-ucy`` (:mod:`stars.datasets.eth_ucy`). Each format module provides
+``add_arguments(parser)`` and ``run(args) -> int``; a module missing from this build makes
+its format answer "not available" instead of failing the whole verb.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+from stars.errors import UserError
+
+FORMATS: dict[str, tuple[str, str]] = {
+    "csv": ("stars.datasets.csv", "the STARS CSV format (one row per agent and time)"),
+    "navwareset": ("stars.datasets.navwareset", "NavWareSet robot-among-people tracks"),
+    "eth-ucy": ("stars.datasets.eth_ucy", "ETH and UCY pedestrian crowds"),
+}
+
+
+def _load(module_name: str):
+    """The format's module, or the reason it is not available (a broken sibling must not
+    take ``stars import csv`` down with it)."""
+    try:
+        return importlib.import_module(module_name), None
+    except ModuleNotFoundError as e:
+        if e.name and module_name.startswith(e.name):
+            return None, f"{module_name} missing"
+        return None, f"{module_name} needs {e.name!r}, which is not installed"
+    except Exception as e:  # noqa: BLE001 - reported to the user when that format is asked for
+        return None, f"{module_name} failed to import: {type(e).__name__}: {e}"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="format", metavar="FORMAT", required=True)
+    for name, (module_name, help_text) in FORMATS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module, why = _load(module_name)
+        if module is None:
+            p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+            p.set_defaults(_import_run=None, _import_why=why)
+        else:
+            module.add_arguments(p)
+            p.set_defaults(_import_run=module.run, _import_why=None)
+
+
+def run(args) -> int:
+    if args._import_run is None:
+        raise UserError(f"format {args.format!r} is not available in this build ({args._import_why})")
+    return args._import_run(args)

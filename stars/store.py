@@ -1,0 +1,705 @@
+"""The HDF5 store: many windows of one dataset in one file, ragged, split by group.
+
+Layout (schema ``stars.store``, version :data:`SCHEMA_VERSION`; see docs/data-format.md)::
+
+    /                 attrs: schema, schema_version, info (DatasetInfo JSON), num_windows,
+                      split_rule (JSON: method, fractions, seed)
+    /window/          one row per window (W rows)
+        agent_offset  int64 [W+1]   rows of /agent/* belonging to window w: [o[w], o[w+1])
+        step_offset   int64 [W+1]   rows of /step/* (agent-major N*T rows per window)
+        pair_offset   int64 [W+1]   rows of /pair/labels (N*N per window; only with pair labels)
+        wall_offset   int64 [W+1]   rows of /walls
+        meta_offset   int64 [W+1]   bytes of /meta (JSON per window)
+        num_agents    int32 [W]     N of each window
+        num_steps     int32 [W]     T of each window
+        rate, t0      float64 [W]
+        group         int32 [W]     index into /groups
+        split         uint8 [W]     0 train, 1 val, 2 test
+        graph_labels  int16 [W, Kg] (-1 = none)          has_graph_labels bool [W, Kg]
+        has_node_labels bool [W, Kn]                     has_pair_labels  bool [W, Kp]
+    /agent/tau        int16 [A]     A = sum of N
+    /agent/node_attrs float32 [A, d_v]          (only when d_v > 0)
+    /agent/node_labels int16 [A, Kn]            (only with node labels)
+    /step/tracks      float32 [R, 3]; /step/valid bool [R]    R = sum of N*T
+    /pair/labels      int16 [P, Kp]             P = sum of N*N (only with pair labels)
+    /walls            float32 [sum W_w, 4]
+    /meta             uint8 [bytes]   concatenated JSON objects, one per window
+    /groups           uint8 [bytes]   JSON list of group names, in order of first appearance
+
+Label columns follow the sorted label names of the DatasetInfo. Windows are written in the
+order given; arrays are appended in fixed flushes of :data:`FLUSH_WINDOWS` windows so the
+bytes depend only on the sequence of windows (no timestamps are stored), and a merge of
+shards (:func:`merge_stores`) is byte-identical to one run that wrote the same windows.
+
+Splits are assigned per group (:func:`assign_splits`) so no group is in two splits:
+``"exact"`` (default) sorts the distinct groups, permutes them with the seed and cuts them by
+the fractions (largest-remainder counts); ``"hash"`` puts each group by a hash of (seed,
+group) alone. Both depend only on the set of groups, never on which shard a window came from.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from stars.errors import RecordError, UserError
+from stars.record import DatasetInfo, Scenario
+
+SCHEMA = "stars.store"
+SCHEMA_VERSION = 1
+SPLITS: tuple[str, ...] = ("train", "val", "test")
+SPLIT_METHODS: tuple[str, ...] = ("exact", "hash")
+FLUSH_WINDOWS = 256
+"""Windows buffered before the ragged arrays are appended to the file."""
+
+_COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+_ROW_CHUNK = {"agent": 4096, "step": 2048, "pair": 16384, "walls": 1024, "meta": 65536}
+
+
+# --------------------------------------------------------------------------- splits
+
+def _largest_remainder(fractions: np.ndarray, total: int) -> np.ndarray:
+    raw = fractions * total
+    counts = np.floor(raw).astype(np.int64)
+    order = np.argsort(-(raw - counts), kind="stable")
+    counts[order[: total - counts.sum()]] += 1
+    # Every split asked for gets a group when there are enough groups to go round.
+    want = np.flatnonzero(fractions > 0)
+    if total >= want.size:
+        for k in want:
+            if counts[k] == 0:
+                counts[k] += 1
+                counts[int(np.argmax(counts - (np.arange(len(counts)) == k)))] -= 1
+    return counts
+
+
+def _check_fractions(fractions) -> np.ndarray:
+    f = np.asarray(fractions, dtype=np.float64)
+    if f.shape != (3,) or (f < 0).any() or not np.isfinite(f).all() or f.sum() <= 0:
+        raise UserError(f"split fractions: expected three non-negative numbers (train, val, test), got {fractions}")
+    return f / f.sum()
+
+
+def assign_splits(groups: Sequence[str], fractions=(0.8, 0.1, 0.1), seed: int = 0,
+                  method: str = "exact") -> np.ndarray:
+    """Split of every window, by its group, so that no group is in two splits.
+
+    Args:
+        groups: ``[W]`` group of each window (scene, participant, scenario instance).
+        fractions: train, val, test shares of the *groups* (normalised to sum 1).
+        seed: the split seed.
+        method: ``"exact"``: the sorted distinct groups are permuted with
+            ``np.random.default_rng(seed)`` and cut into largest-remainder counts (each split
+            with a positive share gets at least one group when there are enough groups);
+            ``"hash"``: each group goes by ``blake2b(f"{seed}:{group}")`` read as a number in
+            [0, 1) against the cumulative fractions (independent of the other groups).
+
+    Returns:
+        ``[W]`` array of ``"train"`` / ``"val"`` / ``"test"``.
+    """
+    f = _check_fractions(fractions)
+    groups = np.asarray([str(g) for g in groups], dtype=object)
+    names = sorted(set(groups.tolist()))
+    if method == "exact":
+        perm = np.random.default_rng(int(seed)).permutation(len(names))
+        counts = _largest_remainder(f, len(names))
+        which = np.repeat(np.arange(3), counts)
+        code = {names[p]: int(which[r]) for r, p in enumerate(perm)}
+    elif method == "hash":
+        edges = np.cumsum(f)
+        code = {}
+        for g in names:
+            h = hashlib.blake2b(f"{int(seed)}:{g}".encode(), digest_size=8).digest()
+            u = int.from_bytes(h, "big") / 2.0**64
+            code[g] = int(min(np.searchsorted(edges, u, side="right"), 2))
+    else:
+        raise UserError(f"split method: expected one of {list(SPLIT_METHODS)}, got {method!r}")
+    out = np.array([SPLITS[code[g]] for g in groups.tolist()], dtype=object)
+    return out.astype(str) if out.size else np.zeros(0, dtype="<U5")
+
+
+def parse_fractions(text: str, what: str = "split fractions") -> tuple[float, float, float]:
+    """``"0.8,0.1,0.1"`` -> ``(0.8, 0.1, 0.1)``; a :class:`UserError` naming ``what`` otherwise."""
+    try:
+        parts = tuple(float(p) for p in str(text).split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3:
+        raise UserError(f"{what}: expected three comma-separated fractions (train,val,test), got {text!r}")
+    _check_fractions(parts)
+    return parts
+
+
+def _split_codes(splits, n: int, where: str) -> np.ndarray:
+    s = np.asarray(splits)
+    if s.shape != (n,):
+        raise UserError(f"{where}: splits: expected {n} entries (one per window), got {s.shape[0] if s.ndim else 'a scalar'}")
+    codes = np.full(n, 255, np.uint8)
+    for k, name in enumerate(SPLITS):
+        codes[s == name] = k
+    bad = np.flatnonzero(codes == 255)
+    if bad.size:
+        raise UserError(f"{where}: splits[{bad[0]}]: {str(s[bad[0]])!r} is not one of {list(SPLITS)}")
+    return codes
+
+
+# --------------------------------------------------------------------------- writing
+
+def _h5py():
+    import h5py
+
+    return h5py
+
+
+class _Column:
+    """A chunked, compressed dataset that grows by appended row blocks."""
+
+    def __init__(self, h5, name: str, dtype, tail: tuple[int, ...], chunk_rows: int):
+        self.ds = h5.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype,
+                                    chunks=(chunk_rows, *tail), track_times=False, **_COMPRESSION)
+        self.buf: list[np.ndarray] = []
+        self.n = 0
+
+    def add(self, rows: np.ndarray):
+        self.buf.append(rows)
+
+    def flush(self):
+        if not self.buf:
+            return
+        data = np.concatenate(self.buf, axis=0)
+        self.buf = []
+        if len(data):
+            self.ds.resize(self.n + len(data), axis=0)
+            self.ds[self.n:] = data
+            self.n += len(data)
+
+
+def _fixed(h5, name: str, data: np.ndarray):
+    data = np.ascontiguousarray(data)
+    chunks = (max(1, min(len(data), 8192)), *data.shape[1:]) if data.size else None
+    kw = _COMPRESSION if chunks else {}
+    h5.create_dataset(name, data=data, chunks=chunks, track_times=False, **kw)
+
+
+def _label_names(info: DatasetInfo):
+    return (sorted(info.node_label_vocabs), sorted(info.graph_label_vocabs), sorted(info.pair_label_vocabs))
+
+
+def _check_info(info: DatasetInfo):
+    for kind, vocabs in (("node", info.node_label_vocabs), ("graph", info.graph_label_vocabs),
+                         ("pair", info.pair_label_vocabs)):
+        for name, classes in vocabs.items():
+            if len(classes) >= 2**15 - 1:
+                raise UserError(f"{kind} label {name!r}: {len(classes)} classes is more than a store holds")
+    if len(info.agent_types) >= 2**15 - 1:
+        raise UserError(f"agent_types: {len(info.agent_types)} types is more than a store holds")
+
+
+def _rule_json(method: str, fractions, seed: int) -> str:
+    if method == "given":
+        return json.dumps({"method": "given"}, sort_keys=True)
+    return json.dumps({"method": method, "fractions": [float(x) for x in _check_fractions(fractions)],
+                       "seed": int(seed)}, sort_keys=True)
+
+
+def write_store(
+    path: str | os.PathLike,
+    info: DatasetInfo,
+    scenarios: Iterable[Scenario],
+    splits=None,
+    split_fractions=(0.8, 0.1, 0.1),
+    seed: int = 0,
+    split_method: str = "exact",
+    validate: bool = True,
+    progress: bool = False,
+    total: int | None = None,
+) -> Path:
+    """Write windows to an HDF5 store, streaming, atomically.
+
+    Args:
+        path: the output file; written to a temporary name beside it and renamed when
+            complete, so a failure or interruption leaves no file (and an older file intact).
+        info: the dataset's :class:`DatasetInfo` (stored as an attribute).
+        scenarios: any iterable of :class:`Scenario`; consumed once, never held whole.
+        splits: ``None`` to assign splits by group (``split_fractions``, ``seed``,
+            ``split_method``, see :func:`assign_splits`), or one of ``"train"``/``"val"``/
+            ``"test"`` per window, or a function of the ``[W]`` window groups that returns them
+            (called once the stream has ended).
+        validate: check every window against ``info`` (error names the window).
+        progress: show a tqdm bar on stderr (``total`` windows if known).
+
+    Returns:
+        The path written.
+    """
+    h5py = _h5py()
+    path = Path(path)
+    _check_info(info)
+    if splits is None:
+        rule = _rule_json(split_method, split_fractions, seed)
+        if split_method not in SPLIT_METHODS:
+            raise UserError(f"split method: expected one of {list(SPLIT_METHODS)}, got {split_method!r}")
+    else:
+        rule = _rule_json("given", None, 0)
+    node_names, graph_names, pair_names = _label_names(info)
+    kn, kg, kp = len(node_names), len(graph_names), len(pair_names)
+    dv = info.node_attr_dim
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w", libver="earliest", track_order=False) as h5:
+            cols = {
+                "tau": _Column(h5, "agent/tau", np.int16, (), _ROW_CHUNK["agent"]),
+                "tracks": _Column(h5, "step/tracks", np.float32, (3,), _ROW_CHUNK["step"]),
+                "valid": _Column(h5, "step/valid", bool, (), _ROW_CHUNK["step"]),
+                "walls": _Column(h5, "walls", np.float32, (4,), _ROW_CHUNK["walls"]),
+                "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
+            }
+            if dv:
+                cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,), _ROW_CHUNK["agent"])
+            if kn:
+                cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
+            if kp:
+                cols["pair"] = _Column(h5, "pair/labels", np.int16, (kp,), _ROW_CHUNK["pair"])
+            n_agents, n_steps, n_walls, n_meta = [], [], [], []
+            rates, t0s, group_idx, group_names, group_code = [], [], [], [], {}
+            graph_lab, has_node, has_graph, has_pair = [], [], [], []
+
+            it = scenarios
+            if progress:
+                from tqdm import tqdm
+
+                it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
+            w = -1
+            for w, sc in enumerate(it):
+                if validate:
+                    sc.validate(info, where=f"window {w}")
+                n, t = sc.num_agents, sc.num_steps
+                cols["tau"].add(sc.tau.astype(np.int16))
+                cols["tracks"].add(sc.tracks.reshape(n * t, 3))
+                cols["valid"].add(sc.valid.reshape(n * t))
+                cols["walls"].add(sc.walls.reshape(-1, 4))
+                meta = json.dumps(sc.meta, sort_keys=True, separators=(",", ":")).encode()
+                cols["meta"].add(np.frombuffer(meta, np.uint8))
+                if dv:
+                    cols["attrs"].add(sc.node_attrs.reshape(n, dv))
+                if kn:
+                    lab = np.full((n, kn), -1, np.int16)
+                    for k, name in enumerate(node_names):
+                        if name in sc.node_labels:
+                            lab[:, k] = sc.node_labels[name]
+                    cols["node"].add(lab)
+                    has_node.append([name in sc.node_labels for name in node_names])
+                if kp:
+                    lab = np.full((n * n, kp), -1, np.int16)
+                    for k, name in enumerate(pair_names):
+                        if name in sc.pair_labels:
+                            lab[:, k] = sc.pair_labels[name].reshape(n * n)
+                    cols["pair"].add(lab)
+                    has_pair.append([name in sc.pair_labels for name in pair_names])
+                if kg:
+                    graph_lab.append([sc.graph_labels.get(name, -1) for name in graph_names])
+                    has_graph.append([name in sc.graph_labels for name in graph_names])
+                extra = set(sc.node_labels) - set(node_names) or set(sc.graph_labels) - set(graph_names) \
+                    or set(sc.pair_labels) - set(pair_names)
+                if extra:  # only reachable with validate=False
+                    raise RecordError(f"window {w}: labels {sorted(extra)} are not in the dataset's vocabularies")
+                n_agents.append(n)
+                n_steps.append(t)
+                n_walls.append(len(sc.walls))
+                n_meta.append(len(meta))
+                rates.append(sc.rate)
+                t0s.append(sc.t0)
+                if sc.group not in group_code:
+                    group_code[sc.group] = len(group_names)
+                    group_names.append(sc.group)
+                group_idx.append(group_code[sc.group])
+                if (w + 1) % FLUSH_WINDOWS == 0:
+                    for c in cols.values():
+                        c.flush()
+            for c in cols.values():
+                c.flush()
+            num = w + 1
+            if num == 0:
+                raise UserError(f"{path}: no windows to write")
+
+            groups_per_window = [group_names[g] for g in group_idx]
+            if splits is None:
+                split_codes = _split_codes(assign_splits(groups_per_window, split_fractions, seed, split_method),
+                                           num, str(path))
+            elif callable(splits):
+                split_codes = _split_codes(splits(groups_per_window), num, str(path))
+            else:
+                split_codes = _split_codes(splits, num, str(path))
+
+            na = np.asarray(n_agents, np.int64)
+            nt = np.asarray(n_steps, np.int64)
+
+            def offsets(sizes):
+                return np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
+
+            _fixed(h5, "window/agent_offset", offsets(na))
+            _fixed(h5, "window/step_offset", offsets(na * nt))
+            if kp:
+                _fixed(h5, "window/pair_offset", offsets(na * na))
+            _fixed(h5, "window/wall_offset", offsets(n_walls))
+            _fixed(h5, "window/meta_offset", offsets(n_meta))
+            _fixed(h5, "window/num_agents", na.astype(np.int32))
+            _fixed(h5, "window/num_steps", nt.astype(np.int32))
+            _fixed(h5, "window/rate", np.asarray(rates, np.float64))
+            _fixed(h5, "window/t0", np.asarray(t0s, np.float64))
+            _fixed(h5, "window/group", np.asarray(group_idx, np.int32))
+            _fixed(h5, "window/split", split_codes)
+            if kn:
+                _fixed(h5, "window/has_node_labels", np.asarray(has_node, bool).reshape(num, kn))
+            if kg:
+                _fixed(h5, "window/graph_labels", np.asarray(graph_lab, np.int16).reshape(num, kg))
+                _fixed(h5, "window/has_graph_labels", np.asarray(has_graph, bool).reshape(num, kg))
+            if kp:
+                _fixed(h5, "window/has_pair_labels", np.asarray(has_pair, bool).reshape(num, kp))
+            groups_json = json.dumps(group_names, separators=(",", ":")).encode()
+            _fixed(h5, "groups", np.frombuffer(groups_json, np.uint8))
+            h5.attrs["schema"] = SCHEMA
+            h5.attrs["schema_version"] = SCHEMA_VERSION
+            h5.attrs["info"] = info.to_json()
+            h5.attrs["num_windows"] = num
+            h5.attrs["split_rule"] = rule
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# --------------------------------------------------------------------------- reading
+
+class Store:
+    """Read access to one store: ``len(store)``, ``store[i] -> Scenario``, splits, counts.
+
+    Only the small per-window index is read on opening; a window is read by slicing the
+    ragged arrays. The HDF5 file stays open (and is reopened in a forked DataLoader worker).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._h5 = None
+        self._pid = None
+        self._ds = {}
+        h5 = self._file()
+        try:
+            self._load_index(h5)
+        except UserError:
+            self.close()
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as e:
+            self.close()
+            raise UserError(f"{self.path}: corrupt store ({type(e).__name__}: {e})") from None
+
+    # -- file handle
+    def _file(self):
+        if self._h5 is not None and self._pid == os.getpid():
+            return self._h5
+        h5py = _h5py()
+        if not self.path.exists():
+            raise UserError(f"{self.path}: file not found")
+        try:
+            self._h5 = h5py.File(self.path, "r", rdcc_nbytes=8 << 20)
+        except OSError as e:
+            msg = str(e)
+            why = "truncated file" if "truncated" in msg else "not a readable HDF5 file"
+            raise UserError(f"{self.path}: {why} ({msg.splitlines()[0] if msg else type(e).__name__})") from None
+        self._pid = os.getpid()
+        self._ds = {}
+        return self._h5
+
+    def _rows(self, name: str, a: int, b: int) -> np.ndarray:
+        """Rows ``[a, b)`` of dataset ``name`` (low-level read: a fraction of h5py's slicing cost)."""
+        h5 = self._file()
+        ds = self._ds.get(name)
+        if ds is None:
+            ds = self._ds[name] = h5[name]
+        a, b = int(a), int(b)
+        tail = ds.shape[1:]
+        out = np.empty((b - a, *tail), ds.dtype)
+        if b > a:
+            h5py = _h5py()
+            fspace = ds.id.get_space()
+            fspace.select_hyperslab((a,) + (0,) * len(tail), out.shape)
+            ds.id.read(h5py.h5s.create_simple(out.shape), fspace, out)
+        return out
+
+    def close(self):
+        if self._h5 is not None and self._pid == os.getpid():
+            self._h5.close()
+        self._h5 = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_h5"] = None
+        d["_pid"] = None
+        d["_ds"] = {}
+        return d
+
+    def _fail(self, problem: str):
+        raise UserError(f"{self.path}: corrupt store: {problem}")
+
+    def _load_index(self, h5):
+        schema = h5.attrs.get("schema")
+        if isinstance(schema, bytes):
+            schema = schema.decode()
+        if schema != SCHEMA:
+            raise UserError(f"{self.path}: not a STARS store (schema {schema!r}, expected {SCHEMA!r})")
+        version = h5.attrs.get("schema_version")
+        if version is None or int(version) != SCHEMA_VERSION:
+            raise UserError(f"{self.path}: store schema version {version}, this build reads version {SCHEMA_VERSION}")
+        try:
+            self.info = DatasetInfo.from_json(h5.attrs["info"])
+        except (KeyError, ValueError, TypeError) as e:
+            self._fail(f"dataset info attribute unreadable ({e})")
+        self.split_rule = json.loads(h5.attrs.get("split_rule", '{"method": "given"}'))
+        self._node_names, self._graph_names, self._pair_names = _label_names(self.info)
+        w = int(h5.attrs["num_windows"])
+        win = h5["window"]
+        arr = {k: win[k][()] for k in win}
+        for k, a in arr.items():
+            want = w + 1 if k.endswith("_offset") else w
+            if a.shape[0] != want:
+                self._fail(f"window/{k} has {a.shape[0]} rows, expected {want} for {w} windows")
+        na = arr["num_agents"].astype(np.int64)
+        nt = arr["num_steps"].astype(np.int64)
+        if (na < 2).any() or (nt < 1).any():
+            self._fail("window/num_agents or num_steps out of range")
+
+        def check_offsets(key, sizes, rows, what):
+            o = arr[key].astype(np.int64)
+            if o[0] != 0 or not np.array_equal(np.diff(o), sizes):
+                bad = int(np.flatnonzero(np.diff(o) != sizes)[0]) if o[0] == 0 else 0
+                self._fail(f"window/{key} disagrees with the window sizes at window {bad}")
+            if o[-1] != rows:
+                self._fail(f"window/{key} ends at {o[-1]} but {what} has {rows} rows")
+            return o
+
+        def rows(name, tail=None):
+            if name not in h5:
+                self._fail(f"{name} is missing")
+            ds = h5[name]
+            if tail is not None and ds.shape[1:] != tail:
+                self._fail(f"{name} has shape {ds.shape}, expected [*, {', '.join(map(str, tail))}]")
+            return ds.shape[0]
+
+        n_agent_rows = rows("agent/tau")
+        self._agent_off = check_offsets("agent_offset", na, n_agent_rows, "agent/tau")
+        self._step_off = check_offsets("step_offset", na * nt, rows("step/tracks", (3,)), "step/tracks")
+        if rows("step/valid") != self._step_off[-1]:
+            self._fail("step/valid and step/tracks have different lengths")
+        self._wall_off = check_offsets("wall_offset", np.diff(arr["wall_offset"].astype(np.int64)),
+                                       rows("walls", (4,)), "walls")
+        self._meta_off = check_offsets("meta_offset", np.diff(arr["meta_offset"].astype(np.int64)),
+                                       rows("meta"), "meta")
+        if self.info.node_attr_dim:
+            if rows("agent/node_attrs", (self.info.node_attr_dim,)) != n_agent_rows:
+                self._fail("agent/node_attrs and agent/tau have different lengths")
+        if self._node_names:
+            if rows("agent/node_labels", (len(self._node_names),)) != n_agent_rows:
+                self._fail("agent/node_labels and agent/tau have different lengths")
+            self._has_node = arr["has_node_labels"].reshape(w, len(self._node_names))
+        if self._pair_names:
+            self._pair_off = check_offsets("pair_offset", na * na, rows("pair/labels", (len(self._pair_names),)),
+                                           "pair/labels")
+            self._has_pair = arr["has_pair_labels"].reshape(w, len(self._pair_names))
+        if self._graph_names:
+            self._graph_labels = arr["graph_labels"].reshape(w, len(self._graph_names)).astype(np.int64)
+            self._has_graph = arr["has_graph_labels"].reshape(w, len(self._graph_names))
+        try:
+            self._group_names = json.loads(bytes(h5["groups"][()]).decode())
+        except (KeyError, ValueError, UnicodeDecodeError) as e:
+            self._fail(f"groups unreadable ({e})")
+        g = arr["group"].astype(np.int64)
+        if g.size and (g.min() < 0 or g.max() >= len(self._group_names)):
+            self._fail("window/group points outside the group table")
+        s = arr["split"]
+        if s.size and s.max() >= len(SPLITS):
+            self._fail("window/split holds a code other than train/val/test")
+        self._group_idx = g
+        self._split_codes = s.astype(np.int64)
+        self.num_agents = na
+        self.num_steps = nt
+        self.rates = arr["rate"].astype(np.float64)
+        self.t0s = arr["t0"].astype(np.float64)
+        self._len = w
+
+    # -- whole-store arrays (cheap: held in memory)
+    def __len__(self) -> int:
+        return self._len
+
+    def __repr__(self) -> str:
+        return f"Store({str(self.path)!r}: {self._len} windows of {self.info.name!r})"
+
+    @property
+    def splits(self) -> np.ndarray:
+        """``[W]`` split name of every window."""
+        return np.asarray(SPLITS)[self._split_codes]
+
+    @property
+    def groups(self) -> np.ndarray:
+        """``[W]`` group of every window."""
+        return np.asarray(self._group_names, dtype=object)[self._group_idx].astype(str)
+
+    @property
+    def group_names(self) -> list[str]:
+        return list(self._group_names)
+
+    def indices(self, split: str | None = None) -> np.ndarray:
+        """Indices of the windows in ``split`` (all windows when ``None``)."""
+        if split is None:
+            return np.arange(self._len)
+        if split not in SPLITS:
+            raise UserError(f"split: expected one of {list(SPLITS)}, got {split!r}")
+        return np.flatnonzero(self._split_codes == SPLITS.index(split))
+
+    def graph_label_array(self, name: str) -> np.ndarray:
+        """``[W]`` graph label ``name`` of every window (-1 = none)."""
+        k = self._graph_names.index(name)
+        return np.where(self._has_graph[:, k], self._graph_labels[:, k], -1)
+
+    def node_label_array(self, name: str) -> np.ndarray:
+        """``[A]`` node label ``name`` of every agent row of the store (-1 = none)."""
+        k = self._node_names.index(name)
+        lab = self._file()["agent/node_labels"][:, k].astype(np.int64)
+        present = np.repeat(self._has_node[:, k], self.num_agents)
+        return np.where(present, lab, -1)
+
+    def pair_label_array(self, name: str) -> np.ndarray:
+        """Pair label ``name`` of every ordered pair ``i != j`` of every window (-1 = none)."""
+        k = self._pair_names.index(name)
+        lab = self._file()["pair/labels"][:, k].astype(np.int64)
+        sizes = self.num_agents * self.num_agents
+        present = np.repeat(self._has_pair[:, k], sizes)
+        local = np.arange(lab.size) - np.repeat(self._pair_off[:-1], sizes)
+        n = np.repeat(self.num_agents, sizes)
+        off_diag = (local // n) != (local % n)
+        return np.where(present, lab, -1)[off_diag]
+
+    def tau_array(self) -> np.ndarray:
+        """``[A]`` agent type of every agent row."""
+        return self._file()["agent/tau"][()].astype(np.int64)
+
+    # -- one window
+    def __getitem__(self, i: int) -> Scenario:
+        i = int(i)
+        if i < 0:
+            i += self._len
+        if not 0 <= i < self._len:
+            raise IndexError(f"{self.path}: window {i} out of range (store has {self._len})")
+        try:
+            return self._read(i)
+        except OSError as e:
+            raise UserError(f"{self.path}: cannot read window {i} ({e})") from None
+
+    def _read(self, i: int) -> Scenario:
+        rows = self._rows
+        n, t = int(self.num_agents[i]), int(self.num_steps[i])
+        a0, a1 = self._agent_off[i], self._agent_off[i + 1]
+        s0, s1 = self._step_off[i], self._step_off[i + 1]
+        tracks = rows("step/tracks", s0, s1).reshape(n, t, 3)
+        valid = rows("step/valid", s0, s1).reshape(n, t)
+        tau = rows("agent/tau", a0, a1)
+        attrs = rows("agent/node_attrs", a0, a1) if self.info.node_attr_dim else np.zeros((n, 0), np.float32)
+        node_labels = {}
+        if self._node_names and self._has_node[i].any():
+            lab = rows("agent/node_labels", a0, a1)
+            node_labels = {name: lab[:, k] for k, name in enumerate(self._node_names) if self._has_node[i, k]}
+        pair_labels = {}
+        if self._pair_names and self._has_pair[i].any():
+            lab = rows("pair/labels", self._pair_off[i], self._pair_off[i + 1])
+            pair_labels = {name: lab[:, k].reshape(n, n) for k, name in enumerate(self._pair_names)
+                           if self._has_pair[i, k]}
+        graph_labels = {}
+        if self._graph_names:
+            graph_labels = {name: int(self._graph_labels[i, k]) for k, name in enumerate(self._graph_names)
+                            if self._has_graph[i, k]}
+        w0, w1 = self._wall_off[i], self._wall_off[i + 1]
+        walls = rows("walls", w0, w1) if w1 > w0 else None
+        m0, m1 = self._meta_off[i], self._meta_off[i + 1]
+        meta = json.loads(rows("meta", m0, m1).tobytes().decode()) if m1 > m0 else {}
+        return Scenario(tau=tau, tracks=tracks, valid=valid, node_attrs=attrs, node_labels=node_labels,
+                        graph_labels=graph_labels, pair_labels=pair_labels, walls=walls,
+                        group=self._group_names[self._group_idx[i]], rate=float(self.rates[i]),
+                        t0=float(self.t0s[i]), meta=meta)
+
+    def __iter__(self):
+        for i in range(self._len):
+            yield self[i]
+
+    def split_of(self, i: int) -> str:
+        return SPLITS[int(self._split_codes[i])]
+
+
+def open_store(path: str | os.PathLike) -> Store:
+    """Open a store (same as :class:`Store`)."""
+    return Store(path)
+
+
+# --------------------------------------------------------------------------- merging
+
+def merge_stores(paths: Sequence[str | os.PathLike], out: str | os.PathLike, resplit: bool | None = None,
+                 split_fractions=None, seed: int | None = None, split_method: str | None = None,
+                 progress: bool = False) -> Path:
+    """Join stores of one dataset into ``out``, windows in the order of ``paths``.
+
+    All inputs must carry the same :class:`DatasetInfo` (else a :class:`UserError` names the
+    first that differs). Splits: when every input was written with the same group rule
+    (``exact`` or ``hash``, same fractions and seed) the merged file applies that rule to the
+    union of groups, which is what a single run over the same windows writes; so shards by
+    index range merge into a byte-identical file. With ``"given"`` splits the inputs' splits
+    are kept. ``resplit=True`` (or any of ``split_fractions``/``seed``/``split_method``)
+    assigns splits anew by group.
+    """
+    if not paths:
+        raise UserError("merge: no input stores given")
+    stores = [Store(p) for p in paths]
+    try:
+        info = stores[0].info
+        for st in stores[1:]:
+            if st.info.to_json() != info.to_json():
+                raise UserError(f"{st.path}: dataset info differs from {stores[0].path} "
+                                f"({st.info.name!r} vs {info.name!r}); only shards of one dataset merge")
+        rules = [st.split_rule for st in stores]
+        asked = resplit or split_fractions is not None or seed is not None or split_method is not None
+        kw = {}
+        if asked:
+            base = rules[0] if rules[0].get("method") != "given" else {}
+            kw = dict(split_fractions=split_fractions if split_fractions is not None else base.get("fractions", (0.8, 0.1, 0.1)),
+                      seed=seed if seed is not None else base.get("seed", 0),
+                      split_method=split_method or base.get("method", "exact"))
+        elif any(r != rules[0] for r in rules[1:]):
+            bad = next(st for st, r in zip(stores, rules, strict=True) if r != rules[0])
+            raise UserError(f"{bad.path}: split rule {bad.split_rule} differs from {stores[0].path} "
+                            f"{rules[0]}; pass a split seed to assign splits anew")
+        elif rules[0].get("method") == "given":
+            kw = dict(splits=np.concatenate([st.splits for st in stores]))
+        else:
+            kw = dict(split_fractions=rules[0]["fractions"], seed=rules[0]["seed"], split_method=rules[0]["method"])
+
+        def windows():
+            for st in stores:
+                yield from st
+
+        return write_store(out, info, windows(), validate=False, progress=progress,
+                           total=sum(len(st) for st in stores), **kw)
+    finally:
+        for st in stores:
+            st.close()

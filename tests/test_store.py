@@ -1,0 +1,268 @@
+"""The HDF5 store: exact round trip, atomic writes, refusal of bad files, splits, merging."""
+
+import hashlib
+import os
+import time
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stars.errors import RecordError, UserError
+from stars.record import DatasetInfo, Scenario
+from stars.store import (
+    FLUSH_WINDOWS,
+    SCHEMA_VERSION,
+    Store,
+    assign_splits,
+    merge_stores,
+    write_store,
+)
+
+INFO = DatasetInfo(
+    name="unit",
+    node_attr_dim=2,
+    has_attributes={"robot": True},
+    node_label_vocabs={"cause": ("avoid", "follow", "yield"), "observed": ("a", "b")},
+    graph_label_vocabs={"competence": ("low", "high")},
+    pair_label_vocabs={"same_group": ("no", "yes")},
+    rate=5.0,
+)
+
+
+def make_window(rng, w, n=None, t=None, labels=True):
+    n = n or int(rng.integers(2, 7))
+    t = t or int(rng.integers(1, 6))
+    valid = rng.random((n, t)) > 0.3
+    valid[:2] = True  # two agents seen together
+    kw = {}
+    if labels:
+        kw = dict(node_labels={"cause": rng.integers(-1, 3, n)},
+                  graph_labels={"competence": int(rng.integers(-1, 2))},
+                  pair_labels={"same_group": rng.integers(-1, 2, (n, n))})
+    return Scenario(
+        tau=np.r_[0, np.ones(n - 1, int)], tracks=rng.normal(size=(n, t, 3)), valid=valid,
+        node_attrs=rng.normal(size=(n, 2)), walls=rng.normal(size=(int(rng.integers(0, 3)), 4)),
+        group=f"scene{w % 7}", rate=float(rng.choice([5.0, 8.0])), t0=float(rng.normal()),
+        meta={"w": int(w), "who": ["a", "b"], "x": 0.25}, **kw,
+    )
+
+
+def windows(n, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    return [make_window(rng, w, **kw) for w in range(n)]
+
+
+def sha(path):
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def test_round_trip_exact_and_random_access(tmp_path):
+    ws = windows(40) + windows(5, seed=1, labels=False)
+    path = write_store(tmp_path / "s.h5", INFO, iter(ws))
+    with Store(path) as st:
+        assert len(st) == len(ws)
+        assert st.info.to_json() == INFO.to_json()
+        for i in np.random.default_rng(3).permutation(len(ws)):  # any order
+            assert st[int(i)].equals(ws[i]), i
+        assert st[-1].equals(ws[-1])
+        # absent labels come back absent, not as -1 arrays
+        assert st[44].node_labels == {} and st[44].graph_labels == {}
+        np.testing.assert_array_equal(st.num_agents, [w.num_agents for w in ws])
+        np.testing.assert_array_equal(st.groups, [w.group for w in ws])
+        with pytest.raises(IndexError):
+            st[len(ws)]
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.lists(st.tuples(st.integers(2, 5), st.integers(1, 4), st.booleans()), min_size=1, max_size=6),
+       st.integers(0, 1000))
+def test_round_trip_property(tmp_path_factory, shapes, seed):
+    rng = np.random.default_rng(seed)
+    ws = [make_window(rng, w, n=n, t=t, labels=lab) for w, (n, t, lab) in enumerate(shapes)]
+    path = write_store(tmp_path_factory.mktemp("p") / "s.h5", INFO, ws)
+    with Store(path) as st:
+        assert all(st[i].equals(w) for i, w in enumerate(ws))
+
+
+def test_streams_across_flushes_and_no_file_on_error(tmp_path):
+    """An exception from the scenarios iterator after several flushes leaves no file at all."""
+    ws = windows(FLUSH_WINDOWS * 2 + 10)
+
+    def interrupted():
+        for k, w in enumerate(ws):
+            if k == FLUSH_WINDOWS + 30:
+                raise RuntimeError("simulated crash mid-write")
+            yield w
+
+    out = tmp_path / "s.h5"
+    with pytest.raises(RuntimeError):
+        write_store(out, INFO, interrupted())
+    assert list(tmp_path.iterdir()) == []
+    # An older file survives an interrupted overwrite.
+    write_store(out, INFO, ws[:3])
+    before = sha(out)
+    with pytest.raises(RuntimeError):
+        write_store(out, INFO, interrupted())
+    assert sha(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
+    # A full write of the same stream reads back in full.
+    write_store(out, INFO, iter(ws))
+    with Store(out) as st:
+        assert len(st) == len(ws) and st[len(ws) - 1].equals(ws[-1]) and st[FLUSH_WINDOWS].equals(ws[FLUSH_WINDOWS])
+
+
+def test_invalid_window_named_and_no_file(tmp_path):
+    ws = windows(5)
+    ws[3].tau[1] = 9  # unknown type code
+    with pytest.raises(RecordError, match=r"window 3: tau\[1\]"):
+        write_store(tmp_path / "s.h5", INFO, ws)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(UserError, match="no windows"):
+        write_store(tmp_path / "s.h5", INFO, [])
+
+
+def test_same_inputs_same_bytes(tmp_path):
+    ws = windows(30)
+    a = write_store(tmp_path / "a.h5", INFO, ws)
+    time.sleep(1.1)  # HDF5 timestamps have 1 s resolution: none may be stored
+    b = write_store(tmp_path / "b.h5", INFO, ws)
+    assert sha(a) == sha(b)
+
+
+def test_truncated_file_refused(tmp_path):
+    path = write_store(tmp_path / "s.h5", INFO, windows(50))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(UserError, match=f"{path}.*truncated"):
+        Store(path)
+
+
+def test_wrong_schema_or_version_refused(tmp_path):
+    path = write_store(tmp_path / "s.h5", INFO, windows(3))
+    with h5py.File(path, "r+") as h5:
+        h5.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(UserError, match=f"{path}: store schema version {SCHEMA_VERSION + 1}"):
+        Store(path)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as h5:
+        h5["x"] = np.arange(3)
+    with pytest.raises(UserError, match=f"{other}: not a STARS store"):
+        Store(other)
+    text = tmp_path / "t.h5"
+    text.write_text("hello")
+    with pytest.raises(UserError, match=f"{text}: not a readable HDF5 file"):
+        Store(text)
+    with pytest.raises(UserError, match="file not found"):
+        Store(tmp_path / "missing.h5")
+
+
+@pytest.mark.parametrize("edit", ["num_agents", "offset_end", "split", "tracks_rows"])
+def test_disagreeing_arrays_refused(tmp_path, edit):
+    path = write_store(tmp_path / "s.h5", INFO, windows(6))
+    with h5py.File(path, "r+") as h5:
+        if edit == "num_agents":
+            na = h5["window/num_agents"][()]
+            na[2] += 1
+            del h5["window/num_agents"]
+            h5["window/num_agents"] = na
+        elif edit == "offset_end":
+            o = h5["window/step_offset"][()]
+            o[-1] -= 1
+            o[-2] -= 1
+            del h5["window/step_offset"]
+            h5["window/step_offset"] = o
+        elif edit == "split":
+            del h5["window/split"]
+            h5["window/split"] = np.full(6, 7, np.uint8)
+        else:
+            tr = h5["step/tracks"][()]
+            del h5["step/tracks"]
+            h5["step/tracks"] = tr[:-3]
+    with pytest.raises(UserError, match=f"{path}: corrupt store"):
+        Store(path)
+
+
+def test_assign_splits_exact_counts_by_group():
+    # Largest remainder over distinct groups: 10 -> 8/1/1, 8 -> 6.4/0.8/0.8 -> 6/1/1, 3 -> 1/1/1.
+    for g, want in ((10, (8, 1, 1)), (8, (6, 1, 1)), (3, (1, 1, 1)), (20, (16, 2, 2))):
+        groups = [f"g{k}" for k in range(g)] * 3  # every group has three windows
+        s = assign_splits(groups, (0.8, 0.1, 0.1), seed=5)
+        by_group = {}
+        for grp, split in zip(groups, s, strict=True):
+            assert by_group.setdefault(grp, split) == split  # no group in two splits
+        got = tuple(sum(v == name for v in by_group.values()) for name in ("train", "val", "test"))
+        assert got == want
+    groups = [f"g{k}" for k in range(30)]
+    np.testing.assert_array_equal(assign_splits(groups, seed=1), assign_splits(groups[::-1], seed=1)[::-1])
+    assert not np.array_equal(assign_splits(groups, seed=1), assign_splits(groups, seed=2))
+    with pytest.raises(UserError, match="fractions"):
+        assign_splits(groups, (0.5, -0.1, 0.6))
+
+
+def test_assign_splits_hash_is_per_group():
+    a = [f"s{k}" for k in range(200)]
+    b = [f"t{k}" for k in range(50)]
+    full = assign_splits(a + b, seed=3, method="hash")
+    np.testing.assert_array_equal(full[:200], assign_splits(a, seed=3, method="hash"))
+    share = np.mean(full == "train")
+    assert 0.7 < share < 0.9  # binomial(250, 0.8): sd 0.025
+
+
+def test_given_splits_stored(tmp_path):
+    ws = windows(4)
+    path = write_store(tmp_path / "s.h5", INFO, ws, splits=["test", "train", "val", "train"])
+    with Store(path) as st:
+        assert st.splits.tolist() == ["test", "train", "val", "train"]
+        np.testing.assert_array_equal(st.indices("train"), [1, 3])
+        assert st.split_rule == {"method": "given"}
+    with pytest.raises(UserError, match=r"splits\[2\]: 'dev'"):
+        write_store(tmp_path / "t.h5", INFO, ws, splits=["test", "train", "dev", "train"])
+    with pytest.raises(UserError, match="expected 4 entries"):
+        write_store(tmp_path / "t.h5", INFO, ws, splits=["test"])
+    assert not (tmp_path / "t.h5").exists()
+
+
+@pytest.mark.parametrize("method", ["exact", "hash"])
+def test_shards_merge_into_single_run_bytes(tmp_path, method):
+    ws = windows(FLUSH_WINDOWS + 40)
+    single = write_store(tmp_path / "single.h5", INFO, ws, seed=4, split_method=method)
+    cut = [0, 100, FLUSH_WINDOWS + 1, len(ws)]
+    shards = [write_store(tmp_path / f"shard{k}.h5", INFO, ws[a:b], seed=4, split_method=method)
+              for k, (a, b) in enumerate(zip(cut[:-1], cut[1:], strict=True))]
+    merged = merge_stores(shards, tmp_path / "merged.h5")
+    assert sha(merged) == sha(single)
+
+
+def test_merge_keeps_given_splits_and_refuses_other_dataset(tmp_path):
+    ws = windows(6)
+    a = write_store(tmp_path / "a.h5", INFO, ws[:3], splits=["val", "train", "test"])
+    b = write_store(tmp_path / "b.h5", INFO, ws[3:], splits=["test", "test", "train"])
+    with Store(merge_stores([a, b], tmp_path / "m.h5")) as st:
+        assert st.splits.tolist() == ["val", "train", "test", "test", "test", "train"]
+        assert all(st[i].equals(w) for i, w in enumerate(ws))
+    with Store(merge_stores([a, b], tmp_path / "r.h5", seed=0)) as st:
+        np.testing.assert_array_equal(st.splits, assign_splits([w.group for w in ws], seed=0))
+    other = DatasetInfo(name="other", node_attr_dim=2, has_attributes={"robot": True},
+                        node_label_vocabs=INFO.node_label_vocabs, graph_label_vocabs=INFO.graph_label_vocabs,
+                        pair_label_vocabs=INFO.pair_label_vocabs, rate=5.0)
+    c = write_store(tmp_path / "c.h5", other, ws[:2])
+    with pytest.raises(UserError, match="dataset info differs"):
+        merge_stores([a, c], tmp_path / "bad.h5")
+    assert not (tmp_path / "bad.h5").exists()
+    s1 = write_store(tmp_path / "s1.h5", INFO, ws[:2], seed=1)
+    with pytest.raises(UserError, match="split rule"):
+        merge_stores([a, s1], tmp_path / "bad.h5")
+
+
+def test_store_survives_pickling_for_workers(tmp_path):
+    import pickle
+
+    ws = windows(3)
+    st = Store(write_store(tmp_path / "s.h5", INFO, ws))
+    clone = pickle.loads(pickle.dumps(st))
+    assert clone[1].equals(ws[1])
+    st.close()
+    clone.close()
+    assert os.path.exists(tmp_path / "s.h5")
