@@ -63,12 +63,14 @@ def edge_features(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np
     feats = np.empty((flat_valid.shape[0], n, n, t, EDGE_DIM), np.float32)
     mask = np.empty((flat_valid.shape[0], n, n, t), bool)
     for b in range(flat_valid.shape[0]):
-        feats[b], mask[b] = _edge_features_window(flat_tracks[b], flat_valid[b])
+        _edge_features_window(flat_tracks[b], flat_valid[b], out=feats[b], out_mask=mask[b])
     return feats.reshape(lead + feats.shape[1:]), mask.reshape(lead + mask.shape[1:])
 
 
-def _edge_features_window(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One window: ``tracks [N, T, 3]``, ``valid [N, T]``.
+def _edge_features_window(
+    tracks: np.ndarray, valid: np.ndarray, out: np.ndarray | None = None, out_mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """One window: ``tracks [N, T, 3]``, ``valid [N, T]``; optionally written into ``out``.
 
     Planar quantities are complex numbers: with ``p = x + iy`` and ``z = exp(i theta)``, the
     pose of j in i's frame is ``(p_j - p_i) conj(z_i)`` (= dx + i dy) and
@@ -76,6 +78,8 @@ def _edge_features_window(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.nda
     exactly the interleaved channel layout ``[dx, dy, cos, sin, ...]``.
     """
     mask = edge_mask(valid)
+    if out_mask is not None:
+        out_mask[...] = mask
     p = (tracks[..., 0] + 1j * tracks[..., 1]).astype(np.complex64)
     th = tracks[..., 2]
     z = (np.cos(th) + 1j * np.sin(th)).astype(np.complex64)
@@ -86,7 +90,7 @@ def _edge_features_window(tracks: np.ndarray, valid: np.ndarray) -> tuple[np.nda
     rot = z[None, :, :] * zi_conj
     # Backward differences; zero at the first step of each co-valid segment.
     step_ok = mf[..., 1:] * mf[..., :-1]
-    out = np.empty(mask.shape + (4,), np.complex64)
+    out = np.empty(mask.shape + (4,), np.complex64) if out is None else out.view(np.complex64)
     out[..., 0] = rel
     out[..., 1] = rot
     out[..., 0, 2:] = 0
