@@ -1,0 +1,554 @@
+"""The scenario catalogue: families declared in TOML, validated on load, sampled per episode.
+
+A family file (see ``docs/simulator.md`` for the full format) names a layout, the robot's start,
+goal, speed and style ranges, and one or more pedestrian groups with counts, start and goal
+regions, speeds, timing and a mixture of robot-relative modes. ``load_family(path)`` checks
+every key and range and raises :class:`stars.errors.UserError` naming the file and key.
+``Family.sample(rng)`` draws one :class:`EpisodeSpec`: plain arrays the simulator turns into
+bodies. Nothing here imports the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.layouts import LATERAL_MODES, LAYOUT_PARAMS, LAYOUTS, Layout
+from stars.errors import UserError
+from stars.vocab import ACTIONS
+
+FAMILIES_DIR = Path(__file__).parent / "families"
+"""Where the built-in catalogue lives (one ``*.toml`` file per family)."""
+
+PHYSICS_RATE = 20.0
+"""Internal physics rate (Hz) of the simulator; a recording rate must divide it."""
+
+ROBOT_RADIUS = 0.3
+PED_RADIUS = (0.2, 0.26)
+ROBOT_MASS = 30.0
+PED_MASS = 70.0
+ROBOT_MAX_ACCEL = 1.5
+PED_MAX_ACCEL = 2.5
+SAME_DIRECTION_MODES = ("follow", "overtake")
+"""Modes that need the pedestrian to travel the robot's way, starting behind it."""
+
+_TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians"}
+_WINDOW_KEYS = {"length", "rate"}
+_ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
+_GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name"}
+_REGION_KINDS = {"rect", "ring", "robot_relative", "antipode", "offset"}
+
+
+def _fail(where: str, key: str, msg: str):
+    raise UserError(f"{where}: {key}: {msg}")
+
+
+def _number(where, key, v, lo=-math.inf, hi=math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        _fail(where, key, f"expected a finite number, got {v!r}")
+    if not lo <= v <= hi:
+        _fail(where, key, f"{v} outside the allowed range [{lo}, {hi}]")
+    return float(v)
+
+
+def _range(where, key, v, lo=-math.inf, hi=math.inf, integer=False) -> tuple[float, float]:
+    """A ``[min, max]`` pair (or a single number meaning ``[v, v]``) within ``[lo, hi]``."""
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        v = [v, v]
+    if not isinstance(v, list) or len(v) != 2:
+        _fail(where, key, f"expected [min, max], got {v!r}")
+    a = _number(where, key, v[0], lo, hi)
+    b = _number(where, key, v[1], lo, hi)
+    if a > b:
+        _fail(where, key, f"impossible range: min {a} > max {b}")
+    if integer and (a != int(a) or b != int(b)):
+        _fail(where, key, f"expected whole numbers, got {v!r}")
+    return a, b
+
+
+def _check_keys(where: str, prefix: str, d, allowed: set[str]):
+    if not isinstance(d, dict):
+        _fail(where, prefix, f"expected a table, got {type(d).__name__}")
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        _fail(where, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+              f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+@dataclass(frozen=True)
+class Region:
+    """Where a start or goal point is drawn. ``kind`` is one of:
+
+    - ``rect [x0, x1, y0, y1]``: uniform in the rectangle;
+    - ``ring [r0, r1]`` (+ ``center``, ``angles [a0, a1]`` degrees): uniform angle in ``angles``
+      (default all round), radius uniform in ``[r0, r1]``;
+    - ``robot_relative [a0, a1, l0, l1]``: ``a`` metres along the robot's start-to-goal
+      direction and ``l`` to its left, from the robot's start (a start behind the robot has a < 0);
+    - ``antipode`` (goals only): the start point mirrored through ``center``;
+    - ``offset [dx0, dx1, dy0, dy1]`` (goals only): the start point plus a uniform offset.
+    """
+
+    kind: str
+    values: tuple[float, ...] = ()
+    center: tuple[float, float] = (0.0, 0.0)
+    angles: tuple[float, float] = (-180.0, 180.0)
+    """``ring`` only: the range of polar angles (degrees) start points are drawn from."""
+
+    def sample(self, rng: np.random.Generator, start=None, robot_start=None, robot_dir=None):
+        v = self.values
+        if self.kind == "rect":
+            return np.array([rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])])
+        if self.kind == "ring":
+            r, a = rng.uniform(v[0], v[1]), math.radians(rng.uniform(*self.angles))
+            return np.array(self.center) + r * np.array([math.cos(a), math.sin(a)])
+        if self.kind == "robot_relative":
+            a, lat = rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])
+            n = np.array([-robot_dir[1], robot_dir[0]])
+            return robot_start + a * robot_dir + lat * n
+        if self.kind == "antipode":
+            return 2 * np.array(self.center) - start
+        if self.kind == "offset":
+            return start + np.array([rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])])
+        raise AssertionError(self.kind)
+
+    def centre(self, start_centre=None, robot_start=None, robot_dir=None) -> np.ndarray | None:
+        """A representative point (for validation); ``None`` where it has no fixed place."""
+        v = self.values
+        if self.kind == "rect":
+            return np.array([(v[0] + v[1]) / 2, (v[2] + v[3]) / 2])
+        if self.kind == "robot_relative" and robot_dir is not None:
+            n = np.array([-robot_dir[1], robot_dir[0]])
+            return robot_start + (v[0] + v[1]) / 2 * robot_dir + (v[2] + v[3]) / 2 * n
+        if self.kind == "offset" and start_centre is not None:
+            return start_centre + np.array([(v[0] + v[1]) / 2, (v[2] + v[3]) / 2])
+        return None
+
+    def corners(self, robot_start=None, robot_dir=None) -> np.ndarray:
+        """Extreme points of the region (for the free-space check)."""
+        v = self.values
+        if self.kind == "rect":
+            return np.array([[x, y] for x in v[:2] for y in v[2:]])
+        if self.kind == "ring":
+            a = np.radians(np.linspace(self.angles[0], self.angles[1], 16))
+            u = np.stack([np.cos(a), np.sin(a)], 1)
+            return np.concatenate([np.array(self.center) + r * u for r in v[:2]])
+        if self.kind == "robot_relative" and robot_dir is not None:
+            n = np.array([-robot_dir[1], robot_dir[0]])
+            return np.array([robot_start + a * robot_dir + lat * n for a in v[:2] for lat in v[2:]])
+        return np.zeros((0, 2))
+
+
+def _region(where, key, d, goal: bool) -> Region:
+    if not isinstance(d, dict) or len(d) == 0:
+        _fail(where, key, "expected a table such as { rect = [x0, x1, y0, y1] }")
+    kinds = set(d) & _REGION_KINDS
+    extra = set(d) - _REGION_KINDS - {"center", "angles"}
+    if extra:
+        _fail(where, f"{key}.{sorted(extra)[0]}", f"unknown key (allowed: {', '.join(sorted(_REGION_KINDS | {'center', 'angles'}))})")
+    if len(kinds) != 1:
+        _fail(where, key, f"give exactly one of {sorted(_REGION_KINDS)}, got {sorted(kinds)}")
+    kind = kinds.pop()
+    if kind in ("antipode", "offset") and not goal:
+        _fail(where, f"{key}.{kind}", "only a goal can be placed relative to its start")
+    center = (0.0, 0.0)
+    if "center" in d:
+        c = d["center"]
+        if not isinstance(c, list) or len(c) != 2:
+            _fail(where, f"{key}.center", f"expected [x, y], got {c!r}")
+        center = (_number(where, f"{key}.center", c[0]), _number(where, f"{key}.center", c[1]))
+    v = d[kind]
+    if kind == "antipode":
+        if v is not True:
+            _fail(where, f"{key}.antipode", "expected true")
+        return Region(kind, (), center)
+    if "angles" in d and kind != "ring":
+        _fail(where, f"{key}.angles", "only a ring has angles")
+    if kind == "ring":
+        r = _range(where, f"{key}.ring", v, 0.0)
+        ang = _range(where, f"{key}.angles", d.get("angles", [-180.0, 180.0]), -360.0, 360.0)
+        return Region(kind, r, center, ang)
+    if not isinstance(v, list) or len(v) != 4:
+        _fail(where, f"{key}.{kind}", f"expected [x0, x1, y0, y1], got {v!r}")
+    a = _range(where, f"{key}.{kind}", v[:2])
+    b = _range(where, f"{key}.{kind}", v[2:])
+    return Region(kind, a + b, center)
+
+
+def _via(where, key, v) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list) or any(not isinstance(p, list) or len(p) != 2 for p in v):
+        _fail(where, key, f"expected a list of [x, y] points, got {v!r}")
+    return tuple((_number(where, key, p[0]), _number(where, key, p[1])) for p in v)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """The robot's start, goal, speed and style ranges."""
+
+    start: Region
+    goal: Region
+    via: tuple[tuple[float, float], ...] = ()
+    speed: tuple[float, float] = (0.8, 1.0)
+    """Preferred speed range, m/s."""
+    clearance: tuple[float, float] = (0.5, 0.5)
+    """Extra distance (m) the robot keeps from pedestrians and walls."""
+    hesitation: tuple[float, float] = (0.0, 0.0)
+    """Probability per second of a short stop (0..1)."""
+    jerkiness: tuple[float, float] = (0.0, 0.0)
+    """Standard deviation of the robot's velocity-command noise, as a fraction of its speed."""
+
+
+@dataclass(frozen=True)
+class GroupSpec:
+    """A group of pedestrians sharing start and goal regions, speeds, timing and a mode mixture."""
+
+    count: tuple[int, int]
+    start: Region
+    goal: Region
+    modes: dict[str, float]
+    """Mode -> weight (the mixture each pedestrian's mode is drawn from)."""
+    via: tuple[tuple[float, float], ...] = ()
+    speed: tuple[float, float] = (1.1, 1.4)
+    delay: tuple[float, float] = (0.0, 0.0)
+    """Seconds before the pedestrian appears (not valid, not in the physics, until then)."""
+    focus: bool = True
+    """Whether the group takes the window's focus intent (balanced label mixes) when it allows it."""
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class Family:
+    """One scenario family of the catalogue (after validation)."""
+
+    name: str
+    description: str
+    layout: Layout
+    robot: RobotSpec
+    groups: tuple[GroupSpec, ...]
+    window: float = 8.0
+    """Window length, seconds."""
+    rate: float = 5.0
+    """Recording rate, Hz."""
+    reference: str = ""
+    path: str = ""
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        """The modes any of its pedestrians can take, in vocabulary order."""
+        have = {m for g in self.groups for m, w in g.modes.items() if w > 0}
+        return tuple(m for m in ACTIONS if m in have)
+
+    @property
+    def count_range(self) -> tuple[int, int]:
+        return (sum(g.count[0] for g in self.groups), sum(g.count[1] for g in self.groups))
+
+    def summary(self) -> str:
+        lo, hi = self.count_range
+        n = f"{lo}" if lo == hi else f"{lo}-{hi}"
+        return (f"{self.name:<24} {self.layout.name:<9} {n:<6} {','.join(self.modes):<42}"
+                f" {self.description}")
+
+    def sample(self, rng: np.random.Generator, focus: str | None = None,
+               mode_weights: dict[str, float] | None = None,
+               num_pedestrians: int | None = None) -> EpisodeSpec:
+        """Draw one episode: positions, goals, speeds, modes, the robot's style.
+
+        ``focus``: every pedestrian of a ``focus = true`` group that allows this mode takes it.
+        ``mode_weights``: multiplies each group's mixture (a label mix). ``num_pedestrians``
+        forces the total count (spread over the groups in proportion to their largest counts),
+        for fixed-size environments.
+        """
+        r = self.robot
+        r_start = r.start.sample(rng)
+        r_goal = r.goal.sample(rng, start=r_start)
+        first = np.array(r.via[0]) if r.via else r_goal
+        d = first - r_start
+        r_dir = d / max(np.linalg.norm(d), 1e-9)
+        counts = [int(rng.integers(g.count[0], g.count[1] + 1)) for g in self.groups]
+        if num_pedestrians is not None:
+            # spread a forced total over the groups in proportion to their largest counts
+            cap = np.array([max(g.count[1], 1e-9) for g in self.groups], float)
+            raw = cap / cap.sum() * int(num_pedestrians)
+            counts = np.floor(raw).astype(int)
+            counts[np.argsort(-(raw - counts), kind="stable")[: int(num_pedestrians) - counts.sum()]] += 1
+            counts = counts.tolist()
+        pos, goal, speed, radius, delay, modes, vias = [r_start], [r_goal], [rng.uniform(*r.speed)], [ROBOT_RADIUS], [0.0], [-1], [r.via]
+        group_of = [-1]
+        for gi, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
+            names = [m for m in ACTIONS if g.modes.get(m, 0) > 0]
+            w = np.array([g.modes[m] * (1.0 if mode_weights is None else mode_weights.get(m, 0.0))
+                          for m in names])
+            if w.sum() <= 0:
+                w = np.array([g.modes[m] for m in names])
+            for _ in range(c):
+                rad = rng.uniform(*PED_RADIUS)
+                # rejection sampling keeps start points apart (contacts at t=0 would kick bodies)
+                for _try in range(30):
+                    p = g.start.sample(rng, robot_start=r_start, robot_dir=r_dir)
+                    gap = np.linalg.norm(np.array(pos) - p, axis=1) - np.array(radius) - rad
+                    if gap.min() > 0.15 and self.layout.inside(p, rad):
+                        break
+                pos.append(p)
+                goal.append(g.goal.sample(rng, start=p, robot_start=r_start, robot_dir=r_dir))
+                speed.append(rng.uniform(*g.speed))
+                radius.append(rad)
+                delay.append(rng.uniform(*g.delay))
+                m = rng.choice(len(names), p=w / w.sum())
+                mode = names[m]
+                if focus is not None and g.focus and g.modes.get(focus, 0) > 0:
+                    mode = focus
+                modes.append(ACTIONS.index(mode))
+                vias.append(g.via)
+                group_of.append(gi)
+        n = len(pos)
+        nv = max(len(v) for v in vias) + 1
+        waypoints = np.zeros((n, nv, 2))
+        for i, v in enumerate(vias):
+            pts = [*(np.array(p) for p in v), goal[i]]
+            pts += [goal[i]] * (nv - len(pts))
+            waypoints[i] = np.array(pts)
+        is_robot = np.arange(n) == 0
+        style = {k: float(rng.uniform(*getattr(r, k))) for k in ("clearance", "hesitation", "jerkiness")}
+        return EpisodeSpec(
+            family=self.name, layout=self.layout.name, walls=self.layout.walls.copy(),
+            pos=np.array(pos, float), waypoints=waypoints, speed=np.array(speed, float),
+            radius=np.array(radius, float), mass=np.where(is_robot, ROBOT_MASS, PED_MASS),
+            max_speed=np.where(is_robot, 1.2 * np.array(speed), np.maximum(1.9, 1.4 * np.array(speed))),
+            max_accel=np.where(is_robot, ROBOT_MAX_ACCEL, PED_MAX_ACCEL),
+            delay=np.array(delay, float), modes=np.array(modes, np.int64),
+            group=np.array(group_of, np.int64), style=style,
+            focus=-1 if focus is None else ACTIONS.index(focus),
+            noise_seed=int(rng.integers(2**63 - 1)), window=self.window, rate=self.rate,
+        )
+
+
+@dataclass
+class EpisodeSpec:
+    """One sampled episode: what the simulator needs to build bodies and policies (agent 0 = robot)."""
+
+    family: str
+    layout: str
+    walls: np.ndarray
+    """``[W, 4]`` wall segments."""
+    pos: np.ndarray
+    """``[N, 2]`` start positions."""
+    waypoints: np.ndarray
+    """``[N, V, 2]`` via points then the goal (padded by repeating the goal)."""
+    speed: np.ndarray
+    """``[N]`` preferred speeds, m/s."""
+    radius: np.ndarray
+    mass: np.ndarray
+    max_speed: np.ndarray
+    max_accel: np.ndarray
+    delay: np.ndarray
+    """``[N]`` seconds before each agent appears."""
+    modes: np.ndarray
+    """``[N]`` mode index into ``stars.vocab.ACTIONS`` (``-1`` for the robot)."""
+    group: np.ndarray
+    style: dict = field(default_factory=dict)
+    """The robot's style: clearance, hesitation, jerkiness."""
+    focus: int = -1
+    noise_seed: int = 0
+    """Seed of the behaviours' noise stream (drawn per agent and step, whatever the modes)."""
+    window: float = 8.0
+    rate: float = 5.0
+
+    @property
+    def num_agents(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.waypoints[:, -1]
+
+    def with_mode(self, agent: int, mode: str) -> EpisodeSpec:
+        """The same episode with one pedestrian's mode switched (a counterfactual partner)."""
+        if not 1 <= agent < self.num_agents:
+            raise UserError(f"with_mode: agent {agent} is not a pedestrian (1..{self.num_agents - 1})")
+        if mode not in ACTIONS:
+            raise UserError(f"with_mode: unknown mode {mode!r}; known: {', '.join(ACTIONS)}")
+        modes = self.modes.copy()
+        modes[agent] = ACTIONS.index(mode)
+        return replace(self, modes=modes)
+
+
+def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
+    key = f"pedestrians[{i}]"
+    _check_keys(where, key, g, _GROUP_KEYS)
+    for req in ("count", "start", "goal", "modes"):
+        if req not in g:
+            _fail(where, f"{key}.{req}", "missing")
+    count = _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
+    start = _region(where, f"{key}.start", g["start"], goal=False)
+    goal = _region(where, f"{key}.goal", g["goal"], goal=True)
+    modes = g["modes"]
+    _check_keys(where, f"{key}.modes", modes, set(ACTIONS))
+    weights = {m: _number(where, f"{key}.modes.{m}", w, 0.0) for m, w in modes.items()}
+    if sum(weights.values()) <= 0:
+        _fail(where, f"{key}.modes", "needs at least one mode with a positive weight")
+    for m, w in weights.items():
+        if w > 0 and m not in layout.modes:
+            _fail(where, f"{key}.modes.{m}",
+                  f"layout {layout.name!r} cannot express {m!r} (narrowest passage "
+                  f"{layout.min_width} m; {', '.join(LATERAL_MODES)} need >= 2.4 m)")
+    s_c = start.centre(robot_start=r_start, robot_dir=r_dir)
+    g_c = goal.centre(start_centre=s_c, robot_start=r_start, robot_dir=r_dir)
+    for m in SAME_DIRECTION_MODES:
+        if weights.get(m, 0) <= 0:
+            continue
+        if s_c is None or g_c is None:
+            _fail(where, f"{key}.modes.{m}", f"{m!r} needs start and goal regions with a fixed "
+                  "place (rect, robot_relative or offset), travelling the robot's way")
+        travel = g_c - s_c
+        if travel @ r_dir < 0.7 * np.linalg.norm(travel):
+            _fail(where, f"{key}.modes.{m}", f"{m!r} needs the group to travel the robot's way "
+                  f"(group direction {np.round(travel, 2).tolist()}, robot {np.round(r_dir, 2).tolist()})")
+        if (s_c - r_start) @ r_dir > 0:
+            _fail(where, f"{key}.modes.{m}", f"{m!r} needs the group to start behind the robot")
+    via = _via(where, f"{key}.via", g.get("via", []))
+    speed = _range(where, f"{key}.speed", g.get("speed", [1.1, 1.4]), 0.05, 2.5)
+    delay = _range(where, f"{key}.delay", g.get("delay", [0.0, 0.0]), 0.0, 3600.0)
+    focus = g.get("focus", True)
+    if not isinstance(focus, bool):
+        _fail(where, f"{key}.focus", f"expected true or false, got {focus!r}")
+    for part, reg in (("start", start), ("goal", goal)):
+        pts = reg.corners(robot_start=r_start, robot_dir=r_dir)
+        if len(pts) and not layout.inside(pts).all():
+            bad = pts[~layout.inside(pts)][0]
+            _fail(where, f"{key}.{part}", f"region reaches outside the {layout.name!r} layout's free "
+                  f"space (point {np.round(bad, 2).tolist()})")
+    return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
+                     via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")))
+
+
+def parse_family(data: dict, where: str, default_name: str = "") -> Family:
+    """Validate a parsed TOML document and build the :class:`Family` (errors name ``where``)."""
+    _check_keys(where, "", data, _TOP_KEYS)
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
+        _fail(where, "name", f"expected a word (letters, digits, _ or -), got {name!r}")
+    lay = data.get("layout")
+    if not isinstance(lay, dict) or "name" not in lay:
+        _fail(where, "layout.name", "missing (one of " + ", ".join(LAYOUTS) + ")")
+    if lay["name"] not in LAYOUTS:
+        _fail(where, "layout.name", f"unknown layout {lay['name']!r}; known: {', '.join(LAYOUTS)}")
+    allowed = LAYOUT_PARAMS[lay["name"]]
+    _check_keys(where, "layout", lay, set(allowed) | {"name"})
+    params = {k: _number(where, f"layout.{k}", v, *allowed[k]) for k, v in lay.items() if k != "name"}
+    layout = LAYOUTS[lay["name"]](**params)
+    win = data.get("window", {})
+    _check_keys(where, "window", win, _WINDOW_KEYS)
+    length = _number(where, "window.length", win.get("length", 8.0), 0.5, 600.0)
+    rate = check_rate(win.get("rate", 5.0), f"{where}: window.rate")
+    rob = data.get("robot")
+    if rob is None:
+        _fail(where, "robot", "missing")
+    _check_keys(where, "robot", rob, _ROBOT_KEYS)
+    for req in ("start", "goal"):
+        if req not in rob:
+            _fail(where, f"robot.{req}", "missing")
+    r_start = _region(where, "robot.start", rob["start"], goal=False)
+    r_goal = _region(where, "robot.goal", rob["goal"], goal=True)
+    if r_start.kind == "robot_relative" or r_goal.kind == "robot_relative":
+        _fail(where, "robot.start", "the robot cannot be placed relative to itself")
+    r_via = _via(where, "robot.via", rob.get("via", []))
+    robot = RobotSpec(
+        start=r_start, goal=r_goal, via=r_via,
+        speed=_range(where, "robot.speed", rob.get("speed", [0.8, 1.0]), 0.05, 2.5),
+        clearance=_range(where, "robot.clearance", rob.get("clearance", [0.5, 0.5]), 0.0, 3.0),
+        hesitation=_range(where, "robot.hesitation", rob.get("hesitation", [0.0, 0.0]), 0.0, 1.0),
+        jerkiness=_range(where, "robot.jerkiness", rob.get("jerkiness", [0.0, 0.0]), 0.0, 1.0),
+    )
+    rs = r_start.centre()
+    if rs is None:
+        rs = np.array(r_start.center)
+    rg = np.array(r_via[0]) if r_via else r_goal.centre(start_centre=rs)
+    if rg is None:
+        rg = 2 * np.array(r_goal.center) - rs
+    d = rg - rs
+    if np.linalg.norm(d) < 1e-6:
+        _fail(where, "robot.goal", "the robot's goal coincides with its start")
+    r_dir = d / np.linalg.norm(d)
+    for part, reg in (("start", r_start), ("goal", r_goal)):
+        pts = reg.corners()
+        if len(pts) and not layout.inside(pts).all():
+            _fail(where, f"robot.{part}", f"region reaches outside the {layout.name!r} layout's free space")
+    peds = data.get("pedestrians")
+    if not isinstance(peds, list) or not peds:
+        _fail(where, "pedestrians", "expected at least one [[pedestrians]] group")
+    groups = tuple(_parse_group(where, i, g, layout, rs, r_dir) for i, g in enumerate(peds))
+    if sum(g.count[1] for g in groups) < 1:
+        _fail(where, "pedestrians", "the groups' counts allow no pedestrian at all")
+    desc = data.get("description", "")
+    ref = data.get("reference", "")
+    if not isinstance(desc, str) or not isinstance(ref, str):
+        _fail(where, "description", "expected a string")
+    return Family(name=name, description=desc, layout=layout, robot=robot, groups=groups,
+                  window=length, rate=rate, reference=ref, path=where)
+
+
+def check_rate(rate, where: str) -> float:
+    """A recording rate must be positive and divide the physics rate (20 Hz)."""
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
+        raise UserError(f"{where}: expected a positive rate in Hz, got {rate!r}")
+    k = PHYSICS_RATE / rate
+    if abs(k - round(k)) > 1e-9 or round(k) < 1:
+        raise UserError(f"{where}: {rate} Hz does not divide the {PHYSICS_RATE:g} Hz physics rate "
+                        "(use e.g. 20, 10, 5, 4, 2.5, 2 or 1)")
+    return float(rate)
+
+
+def load_family(path: str | Path) -> Family:
+    """Read and validate one family file; errors name the file and key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: not valid TOML ({e})") from None
+    return parse_family(data, str(path), default_name=path.stem)
+
+
+def load_catalogue(paths=None) -> dict[str, Family]:
+    """Families by name, in file-name order.
+
+    ``paths``: ``None`` (the built-in catalogue), or files and folders (every ``*.toml`` in a
+    folder). Two families with the same name are an error.
+    """
+    if paths is None:
+        paths = [FAMILIES_DIR]
+    if isinstance(paths, str | Path):
+        paths = [paths]
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            files += sorted(p.glob("*.toml"))
+        elif p.exists():
+            files.append(p)
+        else:
+            raise UserError(f"{p}: no such scenario file or folder")
+    out: dict[str, Family] = {}
+    for f in files:
+        fam = load_family(f)
+        if fam.name in out:
+            raise UserError(f"{f}: name: family {fam.name!r} is already defined in {out[fam.name].path}")
+        out[fam.name] = fam
+    if not out:
+        raise UserError(f"no scenario families found in {', '.join(map(str, paths))}")
+    return out
+
+
+def select(catalogue: dict[str, Family], names: str | list[str] | None) -> list[Family]:
+    """Pick families by name (comma-separated string or list); ``None`` = all, in catalogue order."""
+    if names is None or names == "" or names == "all":
+        return list(catalogue.values())
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    missing = [n for n in names if n not in catalogue]
+    if missing:
+        raise UserError(f"--scenarios: unknown family {missing[0]!r}; known: {', '.join(catalogue)}")
+    return [catalogue[n] for n in names]

@@ -1,0 +1,388 @@
+"""Built-in policies: a social-force walker, five robot-relative pedestrian modes, the robot's planner.
+
+Everything is vectorised over agents (agent 0 is the robot). Each control step,
+:meth:`CrowdBehaviour.act` maps the simulation state to one desired planar velocity per agent
+(the environment's action). A pedestrian's *mode* is persistent for the episode and selects
+one of five controllers, following SocialNav-SUB's definitions:
+
+- ``not_consider`` -- "not taking the robot into consideration while navigating to the goal":
+  the base walker with the robot removed from the neighbour set (contacts stay physical);
+- ``avoid`` -- "moving away from the expected path of the robot": once the pedestrian is in the
+  robot's look-ahead corridor it steps sideways, away from the robot's heading line, to a
+  clearance, keeping its speed, and returns to its goal once the robot has passed;
+- ``yield`` -- "reducing movement to let the robot pass": when the robot approaches within a
+  trigger distance the pedestrian slows to a near stop until the robot has passed;
+- ``follow`` -- "moving behind the robot": it tracks a point a gap behind the robot, matching
+  the robot's velocity;
+- ``overtake`` -- "temporarily altering path to get in front of the robot, often speeding up,
+  then returning to the original direction": it speeds up on a passing lane beside the robot,
+  cuts back to its original line once ahead, then walks on.
+
+``engaged[i]`` records whether pedestrian ``i``'s mode showed: its controller was in charge for
+at least ``min_expressed`` seconds (an overtaker: it was behind the robot and got ahead). A mode that never
+engaged produced base-walker motion, which is what the generator's ``cause`` label then says
+(``not_consider``). The robot's built-in policy is the same walker toward its goal with a clearance, plus
+style: hesitation (short stops) and jerkiness (correlated velocity noise).
+
+Random draws come only from the ``noise`` arrays the caller passes, one fixed-shape draw per
+step whatever the modes, so a counterfactual that switches one mode keeps every other stream.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stars.vocab import ACTIONS
+
+AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
+                                                ("avoid", "follow", "not_consider", "overtake", "yield"))
+
+
+@dataclass(frozen=True)
+class BehaviourParams:
+    """Constants of the walker and the modes (metres, seconds, m/s)."""
+
+    agent_strength: float = 1.0
+    """Peak social repulsion between agents (velocity units at contact)."""
+    agent_range: float = 0.35
+    """Decay length of the agent repulsion."""
+    anisotropy: float = 0.35
+    """Weight of agents behind (1 = isotropic)."""
+    agent_cutoff: float = 3.0
+    """Neighbours farther than this (centre distance) are ignored."""
+    pass_right: float = 0.4
+    """Sideways share of the repulsion from agents ahead (breaks head-on deadlocks)."""
+    wall_strength: float = 1.2
+    wall_range: float = 0.18
+    arrive: float = 0.6
+    """Distance over which an agent slows down at its goal."""
+    waypoint_reach: float = 0.8
+    """A via point counts as passed within this distance, once the agent is past it."""
+    avoid_lookahead: float = 7.0
+    """How far ahead along its heading the robot's expected path is considered."""
+    reaction_time: float = 1.0
+    """Avoid and yield react to the robot only after this long into the episode (a pedestrian
+    first walks as it was walking; the motion before the reaction is its reference)."""
+    avoid_trigger: float = 4.5
+    """Robot distance at which an avoiding pedestrian starts to step aside."""
+    avoid_corridor: float = 2.5
+    """Half-width of the robot's expected path that triggers avoid."""
+    avoid_clearance: float = 1.8
+    """Lateral distance from the robot's heading line that an avoiding pedestrian moves to."""
+    avoid_behind: float = 1.0
+    """Gap behind the robot that a crossing, avoiding pedestrian aims for."""
+    avoid_min_step: float = 0.9
+    """Smallest sideways step (m) of an avoiding pedestrian, from where it noticed the robot."""
+    avoid_gain: float = 1.5
+    avoid_max_lateral: float = 1.0
+    robot_repulsion_avoid: float = 2.0
+    """Factor on the robot's repulsion for avoiding pedestrians."""
+    yield_trigger: float = 4.0
+    """Robot distance at which a yielding pedestrian slows down."""
+    yield_speed: float = 0.06
+    """Fraction of its preferred speed a yielding pedestrian keeps."""
+    yield_release: float = 0.8
+    """The robot counts as passed once this far behind the pedestrian along the robot's heading."""
+    yield_timeout: float = 5.0
+    follow_gap: float = 1.3
+    """Free gap kept behind the robot (surface to surface)."""
+    follow_gain: float = 0.9
+    follow_engage: float = 6.0
+    overtake_lane: float = 0.75
+    """Free lateral gap beside the robot on the passing lane."""
+    overtake_ahead: float = 2.0
+    """How far ahead (beyond both radii) before cutting back."""
+    overtake_done: float = 3.0
+    overtake_margin: float = 0.8
+    """An overtaker walks at least this much faster than the robot while passing."""
+    overtake_lateral_gain: float = 1.2
+    overtake_max_lateral: float = 0.8
+    robot_heading_tau: float = 0.8
+    """Time constant (s) of the robot heading as pedestrians perceive it."""
+    robot_strength: float = 0.8
+    robot_horizon: float = 1.0
+    """Look-ahead (s) of the robot's avoidance (constant-velocity prediction)."""
+    robot_max_turn: float = 0.9
+    """Largest angle (rad) between the robot's command and its goal bearing."""
+    robot_range: float = 0.4
+    hesitation_time: float = 0.6
+    jerk_memory: float = 0.7
+    min_expressed: float = 1.5
+    """Seconds a mode's controller must act before the mode counts as expressed (``engaged``)."""
+    ped_noise: float = 0.04
+    """Standard deviation (m/s) of the pedestrians' correlated velocity noise."""
+
+
+def closest_on_segments(p: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """``p [N, 2]``, ``walls [W, 4]`` -> closest points ``[N, W, 2]``."""
+    a, b = walls[:, :2], walls[:, 2:]
+    ab = b - a
+    L2 = np.maximum((ab * ab).sum(-1), 1e-12)
+    t = np.clip(((p[:, None, :] - a) * ab).sum(-1) / L2, 0.0, 1.0)
+    return a + t[..., None] * ab
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Length of ``v [..., 2]`` along the last axis."""
+    return np.hypot(v[..., 0], v[..., 1])
+
+
+def _unit(v: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    n = _norm(v)
+    return v / np.maximum(n, eps)[..., None], n
+
+
+def _clip_norm(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
+    n = _norm(v)
+    s = np.minimum(1.0, vmax / np.maximum(n, 1e-9))
+    return v * s[..., None]
+
+
+class CrowdBehaviour:
+    """The built-in policies of one episode (all agents, vectorised).
+
+    Args:
+        spec: the :class:`scenarios.catalogue.EpisodeSpec` (modes, speeds, robot style).
+        dt: control period in seconds.
+        params: :class:`BehaviourParams`.
+    """
+
+    def __init__(self, spec, dt: float, params: BehaviourParams | None = None):
+        self.p = params or BehaviourParams()
+        self.dt = float(dt)
+        self.modes = np.asarray(spec.modes, np.int64).copy()
+        self.n = self.modes.shape[0]
+        self.speed = np.asarray(spec.speed, float)
+        self.max_speed = np.asarray(spec.max_speed, float)
+        self.radius = np.asarray(spec.radius, float)
+        self.walls = np.asarray(spec.walls, float).reshape(-1, 4)
+        self.style = dict(spec.style)
+        self.triggered = np.zeros(self.n, bool)  # avoid: the robot entered the trigger region
+        self.acted = np.zeros(self.n)  # seconds the mode-specific controller was in charge
+        self.side = np.zeros(self.n)
+        self.crossing = np.zeros(self.n, bool)
+        self.lat_engage = np.zeros(self.n)  # avoid: the route crosses the robot's path  # avoid / overtake side (+1 left of the robot's heading)
+        self.lat0 = np.full(self.n, np.nan)  # lateral offset at the first step (overtake return line)
+        self.phase = np.zeros(self.n, np.int64)  # overtake: 0 passing, 1 cutting back, 2 done
+        self.was_behind = np.zeros(self.n, bool)
+        self.passed = np.zeros(self.n, bool)
+        self.yield_time = np.zeros(self.n)
+        self.yield_done = np.zeros(self.n, bool)
+        self.hesitate_left = 0.0
+        self.t = 0.0  # seconds since the episode began
+        self.robot_dir = None
+        self.jerk = np.zeros((self.n, 2))
+
+    @property
+    def engaged(self) -> np.ndarray:
+        """``[N]`` did the pedestrian's mode show: its controller was in charge for at least
+        ``min_expressed`` seconds (an overtaker: it was behind the robot and got ahead)."""
+        out = self.acted >= self.p.min_expressed - 1e-9
+        return np.where(self.modes == OVERTAKE, self.passed, out) & (np.arange(self.n) > 0)
+
+    # -- the base walker -------------------------------------------------------------------
+    def walker(self, pos, vel, target, active, ignore_robot: np.ndarray,
+               robot_gain: np.ndarray | None = None, final: np.ndarray | None = None,
+               wall_q: np.ndarray | None = None) -> np.ndarray:
+        """Social-force velocity command ``[N, 2]`` toward ``target`` avoiding agents and walls.
+
+        ``ignore_robot [N]``: rows whose neighbour set excludes agent 0; ``robot_gain [N]``
+        scales the robot's repulsion per row; ``final [N]``: the target is the goal (slow down
+        on arrival), not a via point.
+        """
+        p = self.p
+        e, dist = _unit(target - pos)
+        slow = np.minimum(1.0, dist / p.arrive)
+        if final is not None:
+            slow = np.where(final, slow, 1.0)
+        v0 = e * (self.speed * slow)[:, None]
+        d = pos[:, None, :] - pos[None, :, :]  # [i, j] = p_i - p_j
+        nd = _norm(d)
+        mask = active[:, None] & active[None, :] & (nd < p.agent_cutoff)
+        np.fill_diagonal(mask, False)
+        mask[:, 0] &= ~ignore_robot
+        n_ij = d / np.maximum(nd, 1e-9)[..., None]
+        gap = nd - self.radius[:, None] - self.radius[None, :]
+        mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
+        heading = e
+        moving = _norm(vel) > 0.2
+        heading = np.where(moving[:, None], _unit(vel)[0], e)
+        cos_phi = -(n_ij * heading[:, None, :]).sum(-1)
+        w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
+        if robot_gain is not None:
+            mag[:, 0] *= robot_gain
+        mag = np.where(mask, mag * w, 0.0)
+        right = np.stack([heading[:, 1], -heading[:, 0]], -1)
+        f = (mag[..., None] * n_ij).sum(1)
+        f += p.pass_right * (mag * np.clip(cos_phi, 0, None)).sum(1)[:, None] * right
+        if len(self.walls):
+            q = closest_on_segments(pos, self.walls) if wall_q is None else wall_q
+            wd = pos[:, None, :] - q
+            wn = _norm(wd)
+            wgap = wn - self.radius[:, None]
+            wm = p.wall_strength * np.exp(-np.maximum(wgap, 0.0) / p.wall_range) * (wn < 1.5)
+            f += (wm[..., None] * wd / np.maximum(wn, 1e-9)[..., None]).sum(1)
+        return v0 + f
+
+    # -- the policy --------------------------------------------------------------------------
+    def act(self, pos, vel, heading, target, active, noise: np.ndarray, uniform: np.ndarray,
+            final: np.ndarray | None = None, wall_q: np.ndarray | None = None) -> np.ndarray:
+        """Desired velocities ``[N, 2]`` of every agent.
+
+        Args:
+            pos, vel: ``[N, 2]``; heading ``[N]``; target ``[N, 2]`` (current waypoint);
+            active ``[N]`` bool; noise ``[N, 2]`` standard normal; uniform ``[N]`` in [0, 1);
+            final ``[N]`` bool: the target is the goal, not a via point; wall_q ``[N, W, 2]``
+            closest wall points, if the caller has them.
+        """
+        p, n = self.p, self.n
+        m = self.modes
+        is_ped = np.arange(n) > 0
+        rp, rv = pos[0], vel[0]
+        r_speed = float(np.linalg.norm(rv))
+        # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
+        # swerve does not redefine "behind" and "ahead"
+        now = rv / r_speed if r_speed > 0.15 else np.array([np.cos(heading[0]), np.sin(heading[0])])
+        if self.robot_dir is None:
+            self.robot_dir = now
+        else:
+            a = min(1.0, self.dt / p.robot_heading_tau)
+            d = (1 - a) * self.robot_dir + a * now
+            self.robot_dir = d / max(np.linalg.norm(d), 1e-9)
+        rh = self.robot_dir
+        rn = np.array([-rh[1], rh[0]])
+        rel = pos - rp
+        along = rel @ rh
+        lat = rel @ rn
+        dist = _norm(rel)
+        first = np.isnan(self.lat0)
+        self.lat0 = np.where(first, lat, self.lat0)
+        robot_on = bool(active[0])
+
+        ignore = is_ped & (m == NOT_CONSIDER)
+        ignore |= is_ped & ((m == FOLLOW) | (m == OVERTAKE))  # their own controllers handle the robot
+        gain = np.where(m == AVOID, p.robot_repulsion_avoid, 1.0)
+        gain[0] = 1.0
+        # the robot keeps its clearance: a stronger, longer-range repulsion in its own row
+        if final is None:
+            final = np.ones(n, bool)
+        if wall_q is None and len(self.walls):
+            wall_q = closest_on_segments(pos, self.walls)
+        v = self.walker(pos, vel, target, active, ignore, gain, final, wall_q)
+        v[0] = self._robot(pos, vel, target, active, noise, uniform, bool(final[0]), wall_q)
+
+        # avoid: step out of the robot's look-ahead corridor
+        sel = is_ped & (m == AVOID) & active & robot_on
+        in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
+        trig = sel & in_path & (dist < p.avoid_trigger) & (self.t >= p.reaction_time)
+        new = trig & (self.side == 0)
+        self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
+        self.triggered |= trig
+        act_av = sel & self.triggered & (along > -1.0)
+        self.acted += act_av * self.dt
+        # a pedestrian whose route crosses the robot's path passes behind the robot; others
+        # step sideways out of the path
+        e_goal, _ = _unit(target - pos)
+        crossing = (e_goal @ rn) * self.side < -0.5
+        self.crossing = np.where(new, crossing, self.crossing)
+        self.lat_engage = np.where(new, lat, self.lat_engage)
+        # step at least avoid_min_step further out than where the robot was first noticed
+        clear = np.maximum(p.avoid_clearance, self.side * self.lat_engage + p.avoid_min_step)
+        push = p.avoid_gain * np.maximum(clear - self.side * lat, 0.0)
+        push = np.minimum(push, p.avoid_max_lateral)
+        v_side = v + (self.side * push)[:, None] * rn
+        aim = rp[None, :] - (p.avoid_behind + self.radius + self.radius[0])[:, None] * rh[None, :]
+        v_behind = _unit(aim - pos)[0] * self.speed[:, None] + (v - e_goal * self.speed[:, None])
+        behind_on = act_av & self.crossing & (along > -0.3)
+        v = np.where(behind_on[:, None], v_behind, np.where((act_av & ~self.crossing)[:, None], v_side, v))
+
+        # yield: slow to a near stop while the robot approaches and passes
+        sel = is_ped & (m == YIELD) & active & robot_on & ~self.yield_done
+        trig = sel & (dist < p.yield_trigger) & (along > -p.yield_release) & (self.t >= p.reaction_time)
+        holding = sel & (self.yield_time > 0) & (along > -p.yield_release)
+        on = trig | holding
+        self.yield_time = np.where(on, self.yield_time + self.dt, self.yield_time)
+        done = sel & (self.yield_time > 0) & ((along <= -p.yield_release) | (self.yield_time > p.yield_timeout))
+        self.yield_done |= done
+        on &= ~done
+        self.acted += on * self.dt
+        v = np.where(on[:, None], v * p.yield_speed, v)
+
+        # follow: hold a point a gap behind the robot, at the robot's velocity
+        sel = is_ped & (m == FOLLOW) & active & robot_on
+        self.acted += (sel & (dist < p.follow_engage)) * self.dt
+        gap = p.follow_gap + self.radius + self.radius[0]
+        goal_pt = rp[None, :] - gap[:, None] * rh[None, :]
+        v_f = rv[None, :] + p.follow_gain * (goal_pt - pos)
+        # keep the social terms from other pedestrians and walls (the walker minus its goal term)
+        e, dg = _unit(target - pos)
+        v_social = v - e * (self.speed * np.where(final, np.minimum(1.0, dg / p.arrive), 1.0))[:, None]
+        v = np.where(sel[:, None], v_f + v_social, v)
+
+        # overtake: passing lane beside the robot, faster, then back to the original line
+        sel = is_ped & (m == OVERTAKE) & active & robot_on
+        new = sel & (self.side == 0)
+        self.side = np.where(new, np.where(self.lat0 > 0.05, 1.0, np.where(self.lat0 < -0.05, -1.0, 1.0)), self.side)
+        self.was_behind |= sel & (along < -0.5)
+        self.passed |= sel & self.was_behind & (along > 0.5)
+        ahead = p.overtake_ahead + self.radius + self.radius[0]
+        self.phase = np.where(sel & (self.phase == 0) & (along > ahead), 1, self.phase)
+        self.phase = np.where(sel & (self.phase == 1) & (along > ahead + p.overtake_done), 2, self.phase)
+        lane = self.side * (p.overtake_lane + self.radius + self.radius[0])
+        lat_target = np.where(self.phase == 0, lane, self.lat0)
+        fwd = np.maximum(self.speed, r_speed + p.overtake_margin)
+        lat_v = np.clip(p.overtake_lateral_gain * (lat_target - lat), -p.overtake_max_lateral, p.overtake_max_lateral)
+        v_o = fwd[:, None] * rh[None, :] + lat_v[:, None] * rn[None, :] + v_social
+        v = np.where((sel & (self.phase < 2))[:, None], v_o, v)
+
+        self.t += self.dt
+        # pedestrians' own small correlated noise
+        self.jerk[1:] = p.jerk_memory * self.jerk[1:] + np.sqrt(1 - p.jerk_memory**2) * p.ped_noise * noise[1:]
+        v[1:] += self.jerk[1:]
+        v = _clip_norm(v, self.max_speed)
+        return np.where(active[:, None], v, 0.0)
+
+    def _robot(self, pos, vel, target, active, noise, uniform, final: bool = True,
+               wall_q: np.ndarray | None = None) -> np.ndarray:
+        """The robot's goal-seeking command with clearance, hesitation and jerkiness."""
+        p, s = self.p, self.style
+        e, dg = _unit(target[0] - pos[0])
+        v = e * self.speed[0] * (min(1.0, dg / p.arrive) if final else 1.0)
+        # anticipate: each pedestrian repels from where it is or from where it will be in
+        # robot_horizon seconds, whichever is closer to the robot then
+        d_now = pos[0] - pos[1:]
+        d_pred = (pos[0] + vel[0] * p.robot_horizon) - (pos[1:] + vel[1:] * p.robot_horizon)
+        d = np.where((_norm(d_pred) < _norm(d_now))[:, None], d_pred, d_now)
+        nd = _norm(d)
+        gap = nd - self.radius[1:] - self.radius[0] - s.get("clearance", 0.5)
+        n_ij = d / np.maximum(nd, 1e-9)[:, None]
+        cos_phi = -(n_ij @ e)
+        w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
+        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[1:] * (nd < 4.0)
+        v = v + (mag[:, None] * n_ij).sum(0)
+        right = np.array([e[1], -e[0]])
+        v = v + p.pass_right * float((mag * np.clip(cos_phi, 0, None)).sum()) * right
+        if len(self.walls):
+            q = closest_on_segments(pos[:1], self.walls)[0] if wall_q is None else wall_q[0]
+            wd = pos[0] - q
+            wn = _norm(wd)
+            wm = p.wall_strength * np.exp(-np.maximum(wn - self.radius[0], 0.0) / p.wall_range) * (wn < 1.5)
+            v = v + (wm[:, None] * wd / np.maximum(wn, 1e-9)[:, None]).sum(0)
+        # the robot slows or side-steps but never backs away from its goal, and never steers
+        # more than robot_max_turn off the goal bearing (a planner's heading limit)
+        fwd = float(v @ e)
+        side = float(v @ np.array([-e[1], e[0]]))
+        lim = np.tan(p.robot_max_turn) * max(fwd, 0.0)
+        side = float(np.clip(side, -lim, lim))
+        v = max(fwd, 0.0) * e + side * np.array([-e[1], e[0]])
+        jerk = s.get("jerkiness", 0.0)
+        self.jerk[0] = p.jerk_memory * self.jerk[0] + np.sqrt(1 - p.jerk_memory**2) * jerk * self.speed[0] * noise[0]
+        v = v + self.jerk[0]
+        if self.hesitate_left > 0:
+            self.hesitate_left -= self.dt
+            v = v * 0.0
+        elif uniform[0] < s.get("hesitation", 0.0) * self.dt:
+            self.hesitate_left = p.hesitation_time
+        return v

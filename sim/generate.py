@@ -1,0 +1,470 @@
+"""``stars generate``: simulate labelled windows from the scenario catalogue into a store.
+
+Window ``i`` draws everything (focus intent, family, starts, goals, speeds, modes, the robot's
+style, the behaviours' noise, label noise) from ``numpy.random.SeedSequence([seed, i])``, so
+the bytes of a window depend only on ``(seed, i)`` and the settings: never on the number of
+workers, nor on which shard (``--index-range``) produced it. Shards merge (``stars merge``)
+into the file a single run writes.
+
+Each window becomes a :class:`stars.record.Scenario`: tracks ``[N, T, 3]`` at ``--rate`` Hz
+for ``--window`` seconds, types (robot, human), the robot's node attributes (592 values, see
+:func:`sim.rollout.robot_attributes`; pedestrians zero, ``has_attributes`` robot only), node
+labels ``cause`` (the mode the pedestrian acted under; a mode whose trigger never fired
+produced base-walker motion and is stored as ``not_consider``, the assigned mode stays in
+``meta["assigned"]``) and ``observed`` (``stars.labels.label_actions`` on the tracks alone),
+graph labels ``competence``, ``surprise``, ``intention`` (``stars.labels.robot_labels``),
+walls, and the group ``"<family>/<i>"`` (one scenario instance) that splits are drawn by.
+
+Label mix: by default every window draws a *focus* intent uniformly from the five actions and a
+family that can express it; the pedestrians of that family's ``focus`` groups take the intent.
+``--label-mix natural`` uses the families' own mixtures; ``--label-mix avoid=2,follow=1,...``
+weights the focus draw.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scenarios.catalogue import PHYSICS_RATE, check_rate, load_catalogue, select
+from stars.errors import UserError
+from stars.vocab import (
+    ACTIONS,
+    BINARY,
+    NODE_LABEL_CAUSE,
+    NODE_LABEL_OBSERVED,
+    ROBOT_LABELS,
+)
+
+DEFAULT_RATE = 5.0
+DEFAULT_WINDOW = 8.0
+NOT_CONSIDER = ACTIONS.index("not_consider")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Settings of one generation run (everything a window's bytes depend on, with the seed)."""
+
+    scenarios: tuple[str, ...]
+    """Family names, in catalogue order."""
+    scenario_paths: tuple[str, ...] | None = None
+    """Where the families come from (``None``: the built-in catalogue)."""
+    seed: int = 0
+    rate: float = DEFAULT_RATE
+    """Recording rate, Hz."""
+    window: float = DEFAULT_WINDOW
+    """Window length, seconds."""
+    label_mix: tuple[tuple[str, float], ...] | None = tuple((m, 1.0) for m in ACTIONS)
+    """Focus-intent weights; ``None`` = the families' own mode mixtures."""
+    agree_only: bool = False
+    """Drop windows where some pedestrian's observed label differs from its cause."""
+    robot_label_noise: float = 0.0
+    """Probability of flipping each robot label (mimics subjective ratings)."""
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.window * self.rate))
+
+
+def parse_label_mix(text: str | dict | None) -> tuple[tuple[str, float], ...] | None:
+    """``"balanced"`` / ``None`` -> equal weights; ``"natural"`` -> ``None``; ``"a=1,b=2"`` -> weights."""
+    if text is None or text == "balanced":
+        return tuple((m, 1.0) for m in ACTIONS)
+    if text == "natural":
+        return None
+    if isinstance(text, dict):
+        items = list(text.items())
+    else:
+        items = []
+        for part in str(text).split(","):
+            if "=" not in part:
+                raise UserError(f"--label-mix: expected 'balanced', 'natural' or mode=weight,..., got {part!r}")
+            k, v = part.split("=", 1)
+            try:
+                items.append((k.strip(), float(v)))
+            except ValueError:
+                raise UserError(f"--label-mix: weight of {k.strip()!r} is not a number: {v!r}") from None
+    out = {}
+    for k, v in items:
+        if k not in ACTIONS:
+            raise UserError(f"--label-mix: unknown intent {k!r}; known: {', '.join(ACTIONS)}")
+        if not (math.isfinite(v) and v >= 0):
+            raise UserError(f"--label-mix: weight of {k!r} must be >= 0, got {v}")
+        out[k] = float(v)
+    if sum(out.values()) <= 0:
+        raise UserError("--label-mix: needs a positive weight")
+    return tuple((m, out.get(m, 0.0)) for m in ACTIONS)
+
+
+def control_setup(rate: float, window: float) -> tuple[float, int, int, int]:
+    """``(control_rate, record_every, steps T, max_cycles)`` for a recording rate and window."""
+    rate = check_rate(rate, "--rate")
+    if not (math.isfinite(window) and window > 0):
+        raise UserError(f"--window: expected a positive number of seconds, got {window}")
+    t = window * rate
+    if abs(t - round(t)) > 1e-6 or round(t) < 2:
+        raise UserError(f"--window: {window} s at {rate} Hz is not a whole number (>= 2) of steps")
+    control = 10.0 if abs(10.0 / rate - round(10.0 / rate)) < 1e-9 and rate <= 10 else PHYSICS_RATE
+    every = int(round(control / rate))
+    steps = int(round(t))
+    return control, every, steps, (steps - 1) * every
+
+
+def focus_table(families) -> dict[str, list[int]]:
+    """Intent -> indices of the families whose focus groups can take it."""
+    return {m: [k for k, f in enumerate(families) if any(g.focus and g.modes.get(m, 0) > 0 for g in f.groups)]
+            for m in ACTIONS}
+
+
+def expected_focus_counts(families) -> dict[str, float]:
+    """Intent -> mean number of pedestrians taking it in a window focused on it."""
+    table = focus_table(families)
+    out = {}
+    for m, ks in table.items():
+        c = [sum((g.count[0] + g.count[1]) / 2 for g in families[k].groups if g.focus and g.modes.get(m, 0) > 0)
+             for k in ks]
+        out[m] = max(float(np.mean(c)), 1e-3) if c else 1.0
+    return out
+
+
+def simulate_window(family, rng: np.random.Generator, rate: float = DEFAULT_RATE,
+                    window: float = DEFAULT_WINDOW, focus: str | None = None,
+                    mode_weights: dict | None = None, params=None):
+    """Sample one episode of ``family`` from ``rng`` and roll it out; returns a ``Rollout``."""
+    from sim.env import CrowdEnv
+    from sim.rollout import rollout
+
+    control, every, _, cycles = control_setup(rate, window)
+    spec = family.sample(rng, focus=focus, mode_weights=mode_weights)
+    env = CrowdEnv(spec=spec, control_rate=control, max_cycles=cycles, params=params)
+    return rollout(env, seed=int(rng.integers(2**31 - 1)), record_every=every)
+
+
+def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = None,
+                robot_label_noise: float = 0.0):
+    """A :class:`stars.record.Scenario` with cause, observed and robot labels from a rollout."""
+    from sim.rollout import ROBOT_ATTR_DIM
+    from stars.labels import label_actions, robot_labels
+    from stars.record import Scenario
+
+    n = ro.tracks.shape[0]
+    tau = np.ones(n, np.int64)
+    tau[0] = 0
+    attrs = np.zeros((n, ROBOT_ATTR_DIM), np.float32)
+    attrs[0] = ro.robot_attrs
+    cause = np.where(ro.engaged, ro.modes, NOT_CONSIDER)
+    cause[0] = -1
+    observed = label_actions(ro.tracks, ro.valid, 0, ro.rate)
+    cause = np.where(observed >= 0, cause, -1)  # unlabelled (barely observed) pedestrians: none
+    # The robot's route (via points, then goal): progress toward a via point counts as intent.
+    route = ro.spec.waypoints[0] if ro.spec is not None else ro.goals[0]
+    graph = robot_labels(ro.tracks, ro.valid, 0, ro.rate, goal=route,
+                         noise=robot_label_noise, rng=rng if robot_label_noise > 0 else None)
+    meta = dict(meta, assigned=[int(m) for m in ro.modes], engaged=[bool(e) for e in ro.engaged],
+                contacts=int(ro.contacts))
+    return Scenario(tau=tau, tracks=ro.tracks, valid=ro.valid, node_attrs=attrs,
+                    node_labels={NODE_LABEL_CAUSE: cause, NODE_LABEL_OBSERVED: observed},
+                    graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=0.0, meta=meta)
+
+
+def dataset_info(cfg: GenerateConfig):
+    from sim.rollout import ROBOT_ATTR_DIM
+    from stars.record import DatasetInfo
+
+    return DatasetInfo(
+        name="synthetic", agent_types=("robot", "human"), node_attr_dim=ROBOT_ATTR_DIM,
+        has_attributes={"robot": True, "human": False},
+        node_label_vocabs={NODE_LABEL_CAUSE: ACTIONS, NODE_LABEL_OBSERVED: ACTIONS},
+        graph_label_vocabs={k: BINARY for k in ROBOT_LABELS},
+        rate=cfg.rate, window_steps=cfg.steps,
+        attrs={"source": "stars generate", "seed": cfg.seed, "scenarios": list(cfg.scenarios),
+               "label_mix": None if cfg.label_mix is None else dict(cfg.label_mix),
+               "agree_only": cfg.agree_only, "robot_label_noise": cfg.robot_label_noise,
+               "robot_attributes": "occupancy 16x32 (lateral rows -4..4 m, forward cols -8..8 m, "
+                                   "0.5 m) + goal trajectory 40x2 in the robot frame"},
+    )
+
+
+class _Worker:
+    """Makes window ``i`` (picklable; each process loads the catalogue once)."""
+
+    def __init__(self, cfg: GenerateConfig):
+        self.cfg = cfg
+        self._families = None
+
+    def families(self):
+        if self._families is None:
+            cat = load_catalogue(list(self.cfg.scenario_paths) if self.cfg.scenario_paths else None)
+            self._families = select(cat, list(self.cfg.scenarios))
+        return self._families
+
+    def __call__(self, i: int):
+        cfg = self.cfg
+        fams = self.families()
+        rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
+        focus, weights = None, None
+        if cfg.label_mix is None:
+            k = int(rng.integers(len(fams)))
+        else:
+            table = focus_table(fams)
+            names = [m for m, w in cfg.label_mix if w > 0 and table[m]]
+            # a focus intent's windows carry different numbers of its pedestrians (one follower,
+            # several crossers): weight the draw by the inverse so that label counts balance
+            per = expected_focus_counts(fams)
+            w = np.array([dict(cfg.label_mix)[m] / per[m] for m in names])
+            focus = names[int(rng.choice(len(names), p=w / w.sum()))]
+            k = table[focus][int(rng.integers(len(table[focus])))]
+            weights = dict(cfg.label_mix)
+        fam = fams[k]
+        ro = simulate_window(fam, rng, cfg.rate, cfg.window, focus=focus, mode_weights=weights)
+        meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
+                "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
+        sc = to_scenario(ro, f"{fam.name}/{i}", meta, rng, cfg.robot_label_noise)
+        if cfg.agree_only:
+            c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+            lab = o >= 0
+            if not np.array_equal(c[lab], o[lab]):
+                return i, None
+        return i, sc
+
+
+class Summary:
+    """Running label counts and cause/observed agreement."""
+
+    def __init__(self):
+        self.confusion = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
+        self.families: dict[str, int] = {}
+        self.graph = {k: [0, 0] for k in ROBOT_LABELS}
+        self.windows = 0
+        self.dropped = 0
+
+    def add(self, sc):
+        self.windows += 1
+        fam = sc.meta["family"]
+        self.families[fam] = self.families.get(fam, 0) + 1
+        c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+        ok = (c >= 0) & (o >= 0)
+        np.add.at(self.confusion, (c[ok], o[ok]), 1)
+        for k, v in sc.graph_labels.items():
+            if v >= 0:
+                self.graph[k][v] += 1
+
+    def to_dict(self) -> dict:
+        cm = self.confusion
+        agree = {m: (float(cm[i, i] / cm[i].sum()) if cm[i].sum() else None) for i, m in enumerate(ACTIONS)}
+        return {
+            "windows": self.windows, "dropped_disagreeing": self.dropped,
+            "families": dict(sorted(self.families.items())),
+            "cause_counts": {m: int(cm[i].sum()) for i, m in enumerate(ACTIONS)},
+            "observed_counts": {m: int(cm[:, i].sum()) for i, m in enumerate(ACTIONS)},
+            "agreement_per_class": agree,
+            "agreement": float(np.trace(cm) / max(cm.sum(), 1)),
+            "confusion_rows_cause_cols_observed": cm.tolist(),
+            "robot_labels_low_high": self.graph,
+        }
+
+    def text(self) -> str:
+        d = self.to_dict()
+        lines = [f"windows {d['windows']} (dropped as disagreeing: {d['dropped_disagreeing']})",
+                 f"{'class':<13} {'cause':>7} {'observed':>9} {'agree':>7}"]
+        for m in ACTIONS:
+            a = d["agreement_per_class"][m]
+            lines.append(f"{m:<13} {d['cause_counts'][m]:>7} {d['observed_counts'][m]:>9} "
+                         f"{'-' if a is None else f'{a:.3f}':>7}")
+        lines.append(f"overall agreement {d['agreement']:.3f}; robot labels (low, high): "
+                     + ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in d["robot_labels_low_high"].items()))
+        return "\n".join(lines)
+
+
+def parse_index_range(text: str | None, count: int) -> tuple[int, int]:
+    if text is None:
+        return 0, count
+    try:
+        a, b = (int(x) for x in str(text).split(":"))
+    except ValueError:
+        raise UserError(f"--index-range: expected A:B (whole numbers), got {text!r}") from None
+    if not 0 <= a < b:
+        raise UserError(f"--index-range: need 0 <= A < B, got {text!r}")
+    return a, b
+
+
+def generate_store(out, scenarios=None, count: int = 1000, seed: int = 0, rate: float | None = None,
+                   window: float | None = None, workers: int = 1, label_mix=None,
+                   agree_only: bool = False, index_range=None, progress: bool = True,
+                   scenario_paths=None, robot_label_noise: float = 0.0,
+                   split_fractions=(0.8, 0.1, 0.1), summary_file: bool = True) -> Path:
+    """Generate windows ``index_range`` (default ``0:count``) into the store ``out``; returns its path.
+
+    ``rate``/``window`` default to the selected families' own settings (5 Hz, 8 s for the
+    built-in catalogue). Splits are by group (scenario instance) with the store's exact rule
+    and ``seed``. A summary (label counts, agreement) goes to ``<out>.summary.json``.
+    """
+    from stars.store import write_store
+
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
+        raise UserError(f"--count: expected a whole number >= 1, got {count!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+        raise UserError(f"--workers: expected a whole number >= 1, got {workers!r}")
+    if not 0.0 <= robot_label_noise <= 1.0:
+        raise UserError(f"--robot-label-noise: expected a probability in [0, 1], got {robot_label_noise}")
+    cat = load_catalogue(scenario_paths)
+    fams = select(cat, scenarios)
+    if rate is None:
+        rates = {f.rate for f in fams}
+        if len(rates) > 1:
+            raise UserError(f"--rate: the selected families differ ({sorted(rates)} Hz); give --rate")
+        rate = rates.pop()
+    if window is None:
+        wins = {f.window for f in fams}
+        if len(wins) > 1:
+            raise UserError(f"--window: the selected families differ ({sorted(wins)} s); give --window")
+        window = wins.pop()
+    control_setup(rate, window)
+    mix = parse_label_mix(label_mix) if not isinstance(label_mix, tuple) else label_mix
+    if mix is not None:
+        table = focus_table(fams)
+        if not any(w > 0 and table[m] for m, w in mix):
+            raise UserError("--label-mix: none of the selected families can express the requested intents")
+    a, b = index_range if isinstance(index_range, tuple) else parse_index_range(index_range, count)
+    cfg = GenerateConfig(scenarios=tuple(f.name for f in fams),
+                         scenario_paths=None if scenario_paths is None else tuple(
+                             str(p) for p in ([scenario_paths] if isinstance(scenario_paths, str | Path) else scenario_paths)),
+                         seed=int(seed), rate=float(rate), window=float(window), label_mix=mix,
+                         agree_only=bool(agree_only), robot_label_noise=float(robot_label_noise))
+    info = dataset_info(cfg)
+    summary = Summary()
+    worker = _Worker(cfg)
+    out = Path(out)
+    if out.exists() and out.is_dir():
+        raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
+
+    def windows(results):
+        for _, sc in results:
+            if sc is None:
+                summary.dropped += 1
+                continue
+            summary.add(sc)
+            yield sc
+
+    pool = None
+    try:
+        if workers > 1:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            pool = ctx.Pool(workers, initializer=_ignore_sigint)
+            results = pool.imap(worker, range(a, b), chunksize=max(1, min(16, (b - a) // (4 * workers) or 1)))
+        else:
+            results = map(worker, range(a, b))
+        path = write_store(out, info, windows(results), split_fractions=split_fractions, seed=int(seed),
+                           progress=progress, total=b - a)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    if summary.windows == 0:
+        raise UserError("generate: no window was kept (every window disagreed under --agree-only)")
+    if summary_file:
+        _write_json(Path(str(path) + ".summary.json"), dict(summary.to_dict(), index_range=[a, b], seed=int(seed)))
+    generate_store.last_summary = summary
+    return path
+
+
+def _ignore_sigint():
+    """Workers leave Ctrl-C to the parent, which stops them and discards the partial file."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _write_json(path: Path, obj):
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=1, sort_keys=True)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--out", required=True, help="output store (HDF5), e.g. out/synthetic.h5")
+    parser.add_argument("--scenarios", default=None,
+                        help="comma-separated family names (default: the whole catalogue; see `stars scenarios`)")
+    parser.add_argument("--scenarios-dir", action="append", default=None, metavar="PATH",
+                        help="folder of *.toml families or one file, instead of the built-in catalogue (repeatable)")
+    parser.add_argument("--count", default="1000", help="number of windows (default 1000)")
+    parser.add_argument("--seed", default="0", help="base seed; window i uses SeedSequence([seed, i]) (default 0)")
+    parser.add_argument("--rate", default=None, help="recording rate in Hz, dividing 20 (default: the families', 5)")
+    parser.add_argument("--window", default=None, help="window length in seconds (default: the families', 8)")
+    parser.add_argument("--workers", default="1", help="worker processes (default 1; output bytes do not depend on it)")
+    parser.add_argument("--label-mix", default="balanced",
+                        help="'balanced' (default: focus intent uniform over the five), 'natural' "
+                             "(families' own mixtures) or weights such as avoid=2,follow=1,yield=1")
+    parser.add_argument("--index-range", default=None, metavar="A:B",
+                        help="generate only windows A..B-1 (a shard; merge shards with `stars merge`)")
+    parser.add_argument("--agree-only", action="store_true",
+                        help="keep only windows where every pedestrian's observed label equals its cause")
+    parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _int(name, v) -> int:
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        raise UserError(f"--{name}: expected a whole number, got {v!r}") from None
+
+
+def _float(name, v) -> float | None:
+    if v is None:
+        return None
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise UserError(f"--{name}: expected a number, got {v!r}") from None
+    if not math.isfinite(x):
+        raise UserError(f"--{name}: expected a finite number, got {v!r}")
+    return x
+
+
+def run(args) -> int:
+    path = generate_store(
+        args.out, scenarios=args.scenarios, count=_int("count", args.count), seed=_int("seed", args.seed),
+        rate=_float("rate", args.rate), window=_float("window", args.window),
+        workers=_int("workers", args.workers), label_mix=args.label_mix, agree_only=args.agree_only,
+        index_range=args.index_range, progress=not args.no_progress, scenario_paths=args.scenarios_dir,
+        robot_label_noise=_float("robot-label-noise", args.robot_label_noise),
+    )
+    print(generate_store.last_summary.text())
+    print(f"wrote {path} ({generate_store.last_summary.windows} windows) and {path}.summary.json",
+          file=sys.stdout)
+    return 0
+
+
+def label_agreement(family, windows: int = 10, seed: int = 0, rate: float = DEFAULT_RATE,
+                    window: float = DEFAULT_WINDOW) -> np.ndarray:
+    """Confusion matrix ``[5, 5]`` (rows cause, columns observed) of ``family`` on its own mixture.
+
+    The family's canonical settings: its mode mixture, ``windows`` windows from
+    ``SeedSequence([seed, i])``; unlabelled pedestrians are left out.
+    """
+    cm = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
+    for i in range(windows):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        sc = to_scenario(simulate_window(family, rng, rate, window), f"{family.name}/{i}", {})
+        c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+        ok = (c >= 0) & (o >= 0)
+        np.add.at(cm, (c[ok], o[ok]), 1)
+    return cm
