@@ -23,11 +23,8 @@ weights the focus draw.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +32,7 @@ import numpy as np
 
 from scenarios.catalogue import PHYSICS_RATE, check_rate, load_catalogue, select
 from stars.errors import UserError
+from stars.io import write_json_atomic
 from stars.vocab import (
     ACTIONS,
     BINARY,
@@ -385,15 +383,7 @@ def _ignore_sigint():
 
 
 def _write_json(path: Path, obj):
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_json_atomic(path, obj, indent=1, sort_keys=True)
 
 
 # ----------------------------------------------------------------------------- CLI

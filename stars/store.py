@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from stars.errors import RecordError, UserError
+from stars.io import publish
 from stars.record import DatasetInfo, Scenario
 
 SCHEMA = "stars.store"
@@ -371,7 +372,7 @@ def write_store(
             h5.attrs["info"] = info.to_json()
             h5.attrs["num_windows"] = num
             h5.attrs["split_rule"] = rule
-        os.replace(tmp, path)
+        publish(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

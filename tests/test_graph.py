@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from stars.errors import UserError
 from stars.graph import (
     EdgeScaler,
     edge_features,
@@ -15,7 +16,6 @@ from stars.graph import (
     resample_to_steps,
     wrap_angle,
 )
-from stars.errors import UserError
 
 HALF_PI = np.pi / 2
 
