@@ -251,6 +251,26 @@ class Family:
         return (f"{self.name:<24} {self.layout.name:<9} {n:<6} {','.join(self.modes):<42}"
                 f" {self.description}")
 
+    def expected_counts(self, focus: str | None = None,
+                        mode_weights: dict[str, float] | None = None) -> np.ndarray:
+        """``[len(ACTIONS)]`` mean number of pedestrians that :meth:`sample` assigns each mode.
+
+        Mid-range group counts; a focus group that allows ``focus`` takes it, every other group
+        its mixture times ``mode_weights`` (as in :meth:`sample`).
+        """
+        out = np.zeros(len(ACTIONS))
+        for g in self.groups:
+            c = (g.count[0] + g.count[1]) / 2
+            if focus is not None and g.focus and g.modes.get(focus, 0) > 0:
+                out[ACTIONS.index(focus)] += c
+                continue
+            w = np.array([g.modes.get(m, 0.0) * (1.0 if mode_weights is None else mode_weights.get(m, 0.0))
+                          for m in ACTIONS])
+            if w.sum() <= 0:
+                w = np.array([g.modes.get(m, 0.0) for m in ACTIONS])
+            out += c * w / max(w.sum(), 1e-12)
+        return out
+
     def sample(self, rng: np.random.Generator, focus: str | None = None,
                mode_weights: dict[str, float] | None = None,
                num_pedestrians: int | None = None) -> EpisodeSpec:
@@ -539,6 +559,38 @@ def load_catalogue(paths=None) -> dict[str, Family]:
         out[fam.name] = fam
     if not out:
         raise UserError(f"no scenario families found in {', '.join(map(str, paths))}")
+    return out
+
+
+def focus_weights(families: list[Family], label_mix: dict[str, float]) -> dict[str, float]:
+    """Probabilities of drawing each focus intent so that windows carry pedestrians in the
+    proportions of ``label_mix``, counting everyone: focus groups *and* the others (background
+    crowds, the second group of a two-group family), which take their own mixtures.
+
+    A window focused on ``m`` picks uniformly among the families that can express it; its
+    expected per-mode counts (:meth:`Family.expected_counts`) form column ``m`` of ``A``, and
+    the weights solve ``A p = label_mix`` by non-negative least squares (normalised). Intents
+    no family can focus on get 0. Counts are assigned modes: a mode that never engages is
+    stored as not_consider, so measured not_consider counts run a little higher.
+    """
+    from scipy.optimize import nnls  # scipy ships with scikit-learn, a dependency
+
+    names = [m for m in ACTIONS if any(g.focus and g.modes.get(m, 0) > 0 for f in families for g in f.groups)]
+    if not names:
+        return {m: 0.0 for m in ACTIONS}
+    cols = []
+    for m in names:
+        ks = [f for f in families if any(g.focus and g.modes.get(m, 0) > 0 for g in f.groups)]
+        cols.append(np.mean([f.expected_counts(m, label_mix) for f in ks], axis=0))
+    a = np.stack(cols, 1)
+    t = np.array([max(float(label_mix.get(m, 0.0)), 0.0) for m in ACTIONS])
+    p, _ = nnls(a, t / max(t.sum(), 1e-12))
+    p = np.where(np.array([label_mix.get(m, 0.0) > 0 for m in names]), p, 0.0)
+    if p.sum() <= 0:
+        p = np.array([float(label_mix.get(m, 0.0) > 0) for m in names])
+    p = p / p.sum()
+    out = dict.fromkeys(ACTIONS, 0.0)
+    out.update({m: float(w) for m, w in zip(names, p, strict=True)})
     return out
 
 

@@ -67,13 +67,19 @@ class BehaviourParams:
     first walks as it was walking; the motion before the reaction is its reference)."""
     avoid_trigger: float = 4.5
     """Robot distance at which an avoiding pedestrian starts to step aside."""
-    avoid_corridor: float = 2.5
+    avoid_corridor: float = 1.75
     """Half-width of the robot's expected path that triggers avoid."""
-    avoid_clearance: float = 1.8
+    avoid_clearance: float = 2.2
     """Lateral distance from the robot's heading line that an avoiding pedestrian moves to."""
-    avoid_behind: float = 1.0
+    avoid_behind: float = 2.0
     """Gap behind the robot that a crossing, avoiding pedestrian aims for."""
-    avoid_min_step: float = 0.9
+    avoid_pass_behind: bool = True
+    """Whether an avoider whose route crosses the robot's path passes behind the robot."""
+    avoid_cross_cos: float = 0.5
+    """Its goal direction must point across the path by more than this (cosine to the normal)."""
+    avoid_cross_lateral: float = 0.6
+    """Share of its speed a crossing avoider at least puts into stepping off the path."""
+    avoid_min_step: float = 1.3
     """Smallest sideways step (m) of an avoiding pedestrian, from where it noticed the robot."""
     avoid_gain: float = 1.5
     avoid_max_lateral: float = 1.0
@@ -285,7 +291,7 @@ class CrowdBehaviour:
         # a pedestrian whose route crosses the robot's path passes behind the robot; others
         # step sideways out of the path
         e_goal, _ = _unit(target - pos)
-        crossing = (e_goal @ rn) * self.side < -0.5
+        crossing = ((e_goal @ rn) * self.side < -p.avoid_cross_cos) & p.avoid_pass_behind
         self.crossing = np.where(new, crossing, self.crossing)
         self.lat_engage = np.where(new, lat, self.lat_engage)
         # step at least avoid_min_step further out than where the robot was first noticed
@@ -293,8 +299,17 @@ class CrowdBehaviour:
         push = p.avoid_gain * np.maximum(clear - self.side * lat, 0.0)
         push = np.minimum(push, p.avoid_max_lateral)
         v_side = v + (self.side * push)[:, None] * rn
-        aim = rp[None, :] - (p.avoid_behind + self.radius + self.radius[0])[:, None] * rh[None, :]
-        v_behind = _unit(aim - pos)[0] * self.speed[:, None] + (v - e_goal * self.speed[:, None])
+        # a crosser does not cut in front of the robot to get behind it: it steps off the path
+        # to its own side at its own speed, walks back along the path's edge and crosses behind
+        # the robot once it has passed (a speed drop would read as yielding)
+        lat_sp = np.minimum(np.maximum(push, p.avoid_cross_lateral * self.speed), self.speed)
+        back = np.sqrt(np.maximum(self.speed**2 - lat_sp**2, 0.0))
+        beside = np.abs(lat) > clear - 0.3  # on the path's edge already: head for behind the robot
+        aim = rp[None, :] - (p.avoid_behind + self.radius + self.radius[0])[:, None] * rh[None, :] \
+            + (self.side * clear)[:, None] * rn[None, :]
+        v_edge = (self.side * lat_sp)[:, None] * rn[None, :] - back[:, None] * rh[None, :]
+        v_aim = _unit(aim - pos)[0] * self.speed[:, None]
+        v_behind = np.where(beside[:, None], v_aim, v_edge) + (v - e_goal * self.speed[:, None])
         behind_on = act_av & self.crossing & (along > -0.3)
         v = np.where(behind_on[:, None], v_behind, np.where((act_av & ~self.crossing)[:, None], v_side, v))
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.catalogue import PHYSICS_RATE, check_rate, load_catalogue, select
+from scenarios.catalogue import PHYSICS_RATE, check_rate, focus_weights, load_catalogue, select
 from stars.errors import UserError
 from stars.io import write_json_atomic
 from stars.vocab import (
@@ -121,17 +121,6 @@ def focus_table(families) -> dict[str, list[int]]:
             for m in ACTIONS}
 
 
-def expected_focus_counts(families) -> dict[str, float]:
-    """Intent -> mean number of pedestrians taking it in a window focused on it."""
-    table = focus_table(families)
-    out = {}
-    for m, ks in table.items():
-        c = [sum((g.count[0] + g.count[1]) / 2 for g in families[k].groups if g.focus and g.modes.get(m, 0) > 0)
-             for k in ks]
-        out[m] = max(float(np.mean(c)), 1e-3) if c else 1.0
-    return out
-
-
 def simulate_window(family, rng: np.random.Generator, rate: float = DEFAULT_RATE,
                     window: float = DEFAULT_WINDOW, focus: str | None = None,
                     mode_weights: dict | None = None, params=None):
@@ -196,12 +185,18 @@ class _Worker:
     def __init__(self, cfg: GenerateConfig):
         self.cfg = cfg
         self._families = None
+        self._focus_weights = None
 
     def families(self):
         if self._families is None:
             cat = load_catalogue(list(self.cfg.scenario_paths) if self.cfg.scenario_paths else None)
             self._families = select(cat, list(self.cfg.scenarios))
         return self._families
+
+    def focus_weights(self) -> dict[str, float]:
+        if self._focus_weights is None:
+            self._focus_weights = focus_weights(self.families(), dict(self.cfg.label_mix))
+        return self._focus_weights
 
     def __call__(self, i: int):
         cfg = self.cfg
@@ -214,9 +209,12 @@ class _Worker:
             table = focus_table(fams)
             names = [m for m, w in cfg.label_mix if w > 0 and table[m]]
             # a focus intent's windows carry different numbers of its pedestrians (one follower,
-            # several crossers): weight the draw by the inverse so that label counts balance
-            per = expected_focus_counts(fams)
-            w = np.array([dict(cfg.label_mix)[m] / per[m] for m in names])
+            # several crossers, background crowds): draw focus intents with weights that make
+            # the expected label counts follow the mix, counting every pedestrian
+            fw = self.focus_weights()
+            w = np.array([fw[m] for m in names])
+            if w.sum() <= 0:
+                w = np.ones(len(names))
             focus = names[int(rng.choice(len(names), p=w / w.sum()))]
             k = table[focus][int(rng.integers(len(table[focus])))]
             weights = dict(cfg.label_mix)

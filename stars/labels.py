@@ -25,7 +25,8 @@ a pedestrian in contact).
 - **avoid** (moving away from the robot's expected path, its forward ray): while near the robot
   and not behind it, the pedestrian's velocity deviates from its own earlier velocity toward
   the side away from the ray, adding up to ``avoid_min_shift_m``, and it was in or heading into
-  the robot's path. A pedestrian who keeps a constant velocity never shifts, however close.
+  the robot's path. A pedestrian who keeps a constant velocity never shifts, however close;
+  steps with a neighbour on its path side (whose push points away from the path) do not count.
 - **not_consider**: none of the above.
 
 When several rules fire, the first in ``LabelParams.priority`` wins (default overtake, follow,
@@ -63,6 +64,13 @@ class LabelParams:
     """Robot's forward direction: ``"motion"`` (travel direction, held while standing) or ``"column"``."""
     robot_heading_window_s: float = 1.0
     """Span of the finite differences giving the robot's travel direction."""
+    robot_hold_speed: float = 0.5
+    """The robot's travel direction is also held while it moves slower than this (m/s)...: a
+    robot that nearly stops and turns in a crowd does not swing its expected path (and
+    everyone's left and right) round."""
+    robot_hold_share: float = 0.75
+    """...or than this share of its median moving speed, whichever is lower (a slow robot
+    keeps a heading)."""
     overtake_behind_m: float = 0.5
     """How far behind the robot (along its heading) the pedestrian must have been."""
     overtake_ahead_m: float = 0.5
@@ -110,8 +118,11 @@ class LabelParams:
     """...and not more than this far behind it (the expected path lies ahead)."""
     avoid_contact_m: float = 0.8
     """Steps closer than this (centre distance) do not count: pushes in contact are no response."""
-    avoid_crowd_m: float = 0.8
+    avoid_crowd_m: float = 0.0
     """Steps with another agent (not the robot) closer than this do not count toward avoid."""
+    avoid_crowd_side_m: float = 0.9
+    """Steps with another agent closer than this on the path side of the pedestrian (between it
+    and the robot's ray, so its push points away from the path) do not count toward avoid."""
     avoid_ref_s: float = 1.0
     """Span before the first near step whose latest cruising velocity is the reference."""
     avoid_min_shift_m: float = 0.3
@@ -309,7 +320,11 @@ def explain_actions(
     else:  # the direction the robot travels, over a longer span, held while it stands
         hr = max(1, int(round(p.robot_heading_window_s * rate / 2)))
         rv, rok = _velocity(xy[r : r + 1], valid[r : r + 1], hr, rate)
-        r_moving = rok & (np.hypot(rv[..., 0], rv[..., 1]) > p.min_speed)
+        r_speed = np.hypot(rv[..., 0], rv[..., 1])
+        cruise = r_speed[rok & (r_speed > p.min_speed)]
+        typical = float(np.median(cruise)) if cruise.size else 0.0
+        hold = max(p.min_speed, min(p.robot_hold_speed, p.robot_hold_share * typical))
+        r_moving = rok & (r_speed > hold)
         th_r = _held_heading(rv, r_moving, tracks[r : r + 1, :, 2])[0]
     e_r = np.stack([np.cos(th_r), np.sin(th_r)], -1)  # [T, 2] forward
     n_r = np.stack([-np.sin(th_r), np.cos(th_r)], -1)  # [T, 2] left
@@ -416,6 +431,12 @@ def explain_actions(
     dev = np.einsum("ntc,ntc->nt", vel - v_ref[:, None], away)
     use = near & vok & (idx >= t0[:, None]) & attributable & (dist > p.avoid_contact_m)
     use &= nearest_other >= p.avoid_crowd_m  # a close pedestrian, not the robot, may be the cause
+    if p.avoid_crowd_side_m > 0:
+        # a neighbour on the path side pushes the pedestrian away from the path whatever the
+        # robot does: such steps are no evidence of a response to the robot
+        y_all = np.einsum("ijtc,tc->ijt", d_all, n_r)  # lateral offset of j relative to i
+        inward = (y_all * side[:, None, :] < 0) & (dd < p.avoid_crowd_side_m) & other
+        use &= ~inward.any(axis=1)
     # largest rise of the accumulated shift (a first approach toward the ray does not offset it)
     cum = np.cumsum(np.where(use, dev * dt, 0.0), axis=1)
     shift = np.maximum((cum - np.minimum.accumulate(np.minimum(cum, 0.0), axis=1)).max(axis=1), 0.0)

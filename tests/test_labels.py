@@ -428,3 +428,20 @@ def test_robot_metrics_reproduce_navwareset_published_figures(group, scenes):
     assert pl.mean() == pytest.approx(float(pub["PLavg (avg) [1]"]), rel=1e-3)
     assert psc.mean() == pytest.approx(float(pub["PSC [2]"]), rel=1e-3)
     assert dh.mean() == pytest.approx(float(pub["DHmin avg [3]"]), rel=1e-3)
+
+
+def test_a_neighbour_on_the_path_side_explains_a_step_aside():
+    t = _times(5.0)
+    tracks, valid, names = _scene(only=("avoid",))
+    assert label_actions(tracks, valid, 0, 5.0)[1] == A["avoid"]
+    step = lambda s: (-0.8, 0.8) if 3.0 <= s < 4.5 else (-1.0, 0.0)  # noqa: E731
+    out = {}
+    for side in (-0.7, 0.7):
+        # a companion walks beside the avoider, 0.7 m toward the robot's ray or away from it
+        other = _track_from_velocity((6.0, side), step, t)
+        tr = np.concatenate([tracks, other[None]])
+        out[side] = label_actions(tr, np.ones(tr.shape[:2], dtype=bool), 0, 5.0)[1]
+    # pushed out of the path by the companion on its inner side: no evidence it reacted to the robot
+    assert out[-0.7] == A["not_consider"]
+    # a companion on the outer side cannot have pushed it outward: still avoid
+    assert out[0.7] == A["avoid"]

@@ -158,25 +158,37 @@ def test_robot_attributes_layout():
     assert grid[:, 18].all() and grid.sum() == 16
 
 
-# Families where the observed label (trajectories only) must agree with the cause for >= 90% of
-# pedestrians per class. In the two crowded ones, several people converge on the robot at once:
-# a reaction to a neighbour next to the robot reads as robot-directed and avoiders disturb each
-# other; they are held to a lower bar and reported (docs/simulator.md).
-CLEAN = ("frontal_approach", "pedestrian_overtaking", "robot_overtaking", "intersection",
-         "following_leading", "parallel_traffic", "perpendicular_traffic", "narrow_doorway",
-         "blind_corner", "crowd_navigation")
-CROWDED = ("circular_crossing", "robot_crowding")
-
-
-@pytest.mark.parametrize("family", CLEAN + CROWDED)
+# Every family: the observed label (trajectories only) agrees with the cause for >= 90% of
+# pedestrians, per class with at least 5 pedestrians (issue 3's done-when), on 24 canonical
+# windows of seed 0. The measured matrices are in docs/simulator.md.
+@pytest.mark.parametrize("family", sorted(CAT))
 def test_observed_label_agrees_with_cause(family):
-    cm = label_agreement(CAT[family], windows=24 if family in CLEAN else 12, seed=0)
+    cm = label_agreement(CAT[family], windows=24, seed=0)
     print(f"\n{family} confusion (rows cause, cols observed; {', '.join(ACTIONS)}):\n{cm}")
-    bar = 0.9 if family in CLEAN else 0.6
     seen = 0
     for k, name in enumerate(ACTIONS):
         if cm[k].sum() >= 5:
             seen += 1
-            assert cm[k, k] / cm[k].sum() >= bar, (family, name, cm[k].tolist())
+            assert cm[k, k] / cm[k].sum() >= 0.9, (family, name, cm[k].tolist())
     assert seen >= 1
-    assert set(CLEAN + CROWDED) == set(CAT)
+
+
+def test_focus_weights_balance_the_assigned_modes_of_the_whole_catalogue():
+    from scenarios.catalogue import focus_weights
+
+    fams = list(CAT.values())
+    mix = dict.fromkeys(ACTIONS, 1.0)
+    w = focus_weights(fams, mix)
+    assert abs(sum(w.values()) - 1.0) < 1e-9 and min(w.values()) >= 0.0
+    # draw windows the way the generator does and count what the sampler really assigns,
+    # background crowds included
+    rng = np.random.default_rng(0)
+    names = list(w)
+    counts = np.zeros(len(ACTIONS))
+    for _ in range(1500):
+        m = names[int(rng.choice(len(names), p=np.array([w[k] for k in names])))]
+        ks = [f for f in fams if any(g.focus and g.modes.get(m, 0) > 0 for g in f.groups)]
+        spec = ks[int(rng.integers(len(ks)))].sample(rng, focus=m, mode_weights=mix)
+        np.add.at(counts, spec.modes[1:], 1)
+    share = counts / counts.sum()
+    assert np.abs(share - 0.2).max() < 0.03, share.round(3).tolist()
