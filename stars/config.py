@@ -39,6 +39,8 @@ class StarsConfig:
     """Feed-forward width of the edge Transformer (not stated in the paper; PyTorch's default 2048 is never used)."""
     patch: int = 1
     """Consecutive time steps grouped into one edge-Transformer token (1 = the paper)."""
+    edge_buckets: int = 4
+    """Edge encoder: pairs run in this many groups of similar observed span, each trimmed (exact)."""
     mp_layers: int = 2
     """Message-passing layers (He: 2 in the paper; Ho: not stated)."""
     mp_heads: int = 4
@@ -67,6 +69,8 @@ class StarsConfig:
     """Per relation type ``"src->dst"`` edge-MSE weight (lambda_rho); missing types weigh 1."""
     beta_max: float = 0.9
     """Final KL weight."""
+    kl_reduction: str = "mean"
+    """KL per node: ``"mean"`` over latent dimensions or ``"sum"`` (not stated; see docs/model.md)."""
     kl_warmup_epochs: int = 25
     """Epochs over which beta rises linearly from 0 to beta_max."""
 
@@ -113,6 +117,8 @@ class StarsConfig:
             raise UserError(f"config {self.name!r}: d_hidden={self.d_hidden} not divisible by mp_heads={self.mp_heads}")
         if self.patch < 1:
             raise UserError(f"config {self.name!r}: patch must be >= 1, got {self.patch}")
+        if self.kl_reduction not in ("mean", "sum"):
+            raise UserError(f"config {self.name!r}: kl_reduction must be 'mean' or 'sum', got {self.kl_reduction!r}")
         if self.sampler not in ("uniform", "adaptive"):
             raise UserError(f"config {self.name!r}: sampler must be 'uniform' or 'adaptive', got {self.sampler!r}")
         self.extra_node_types = tuple(self.extra_node_types)
@@ -157,11 +163,11 @@ PRESETS: dict[str, dict] = {
     "cpu-ho": dict(variant="ho", d_hidden=64, d_latent=32, edge_layers=1, edge_heads=2,
                    edge_ff=128, patch=2, mp_layers=2, mp_heads=2, mlp_hidden=64, dropout=0.1,
                    num_steps=40, beta_max=0.1, kl_warmup_epochs=5, batch_size=32, lr=1e-3,
-                   epochs=20, patience=5),
+                   epochs=40, patience=8),
     "cpu-he": dict(variant="he", d_hidden=64, d_latent=32, edge_layers=1, edge_heads=2,
                    edge_ff=128, patch=2, mp_layers=2, d_edge_type=8, mlp_hidden=64,
                    dropout=0.1, beta_max=0.5, kl_warmup_epochs=5, batch_size=32, lr=1e-3,
-                   epochs=20, patience=5),
+                   epochs=40, patience=8),
     "tiny-ho": dict(variant="ho", d_hidden=16, d_latent=8, edge_layers=1, edge_heads=2,
                     edge_ff=32, mp_layers=1, mp_heads=2, mlp_hidden=32, dropout=0.0,
                     num_steps=8, beta_max=0.01, kl_warmup_epochs=2, batch_size=4, lr=3e-3,

@@ -3,8 +3,8 @@
 The paper's ``Enc_edge`` (Appendix B.1.3): per-step linear embedding of the ``d_e = 8`` channels,
 learned positional embeddings, a Transformer encoder whose key-padding mask comes from the edge
 mask, and masked mean pooling to ``d_hidden``. It dominates the model's cost, so it runs on the
-valid directed pairs only, packed (``[E, T, 8]``, never the padded ``B x N x N``), and trims the
-token axis to the last step any pair observes.
+valid directed pairs only, packed (``[E, T, 8]``, never the padded ``B x N x N``), and runs
+pairs in a few buckets of similar observed span, each trimmed to the tokens its pairs observe.
 
 ``patch = p`` groups ``p`` consecutive steps into one token (``8 p`` input values, valid when one
 of its steps is): ``p = 1`` is the paper; ``p > 1`` is a faster variant (attention cost / p^2).
@@ -24,12 +24,14 @@ class TemporalEdgeEncoder(nn.Module):
         d_hidden, layers, heads, ff: Transformer width, depth, heads, feed-forward width.
         patch: steps per token.
         edge_dim: channels per step (8).
+        buckets: groups of similar observed span, each cut to its own tokens (1 = one group).
     """
 
     def __init__(self, max_steps: int, d_hidden: int, layers: int, heads: int, ff: int,
-                 dropout: float = 0.0, patch: int = 1, edge_dim: int = 8):
+                 dropout: float = 0.0, patch: int = 1, edge_dim: int = 8, buckets: int = 4):
         super().__init__()
         self.patch = int(patch)
+        self.buckets = int(buckets)
         self.edge_dim = edge_dim
         self.max_steps = int(max_steps)
         self.max_tokens = -(-self.max_steps // self.patch)
@@ -59,18 +61,34 @@ class TemporalEdgeEncoder(nn.Module):
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         tok, tmask = self.tokens(x, mask)
-        if tok.shape[0] == 0:
-            return tok.new_zeros(0, self.pos.shape[1])
-        # Tokens after the last one any sequence observes only cost time: cut them.
-        used = torch.nonzero(tmask.any(0))
-        length = int(used.max()) + 1 if used.numel() else 1
-        tok, tmask = tok[:, :length], tmask[:, :length]
-        h = self.embed(tok) + self.pos[:length]
+        e, length = tmask.shape
+        out = tok.new_zeros(e, self.pos.shape[1])
+        if e == 0:
+            return out
+        any_valid = tmask.any(1)
+        ar = torch.arange(length, device=tmask.device)
+        first = torch.where(tmask, ar, length).amin(1).clamp(max=length - 1)
+        first = torch.where(any_valid, first, 0)  # an empty sequence: token 0 only
+        last = torch.where(tmask, ar, -1).amax(1).clamp(min=0)
+        # Sequences sorted by their observed span go through in `buckets` groups, each cut to
+        # the tokens its members observe: a masked token changes nothing (it is never a key
+        # and never pooled), so this is exact, and it skips the steps before agents appear
+        # and after they leave.
+        order = torch.argsort(last * length + first, stable=True)
+        groups = torch.tensor_split(order, min(self.buckets, e)) if self.buckets > 1 else (order,)
+        for idx in groups:
+            if idx.numel() == 0:
+                continue
+            s, t = int(first[idx].min()), int(last[idx].max()) + 1
+            out[idx] = self._encode(tok[idx, s:t], tmask[idx, s:t], any_valid[idx], s).to(out.dtype)
+        return out
+
+    def _encode(self, tok, tmask, any_valid, start: int) -> torch.Tensor:
+        h = self.embed(tok) + self.pos[start:start + tok.shape[1]]
         # A sequence with no valid token would make every attention row empty (NaN): let it
-        # attend to its first token and zero its output below.
-        empty = ~tmask.any(1)
+        # attend to its first token and zero its output.
         attn_mask = tmask.clone()
-        attn_mask[:, 0] |= empty
+        attn_mask[:, 0] |= ~any_valid
         h = self.transformer(h, src_key_padding_mask=~attn_mask)
         w = tmask.to(h.dtype).unsqueeze(-1)
         return (h * w).sum(1) / w.sum(1).clamp(min=1.0)

@@ -1,0 +1,297 @@
+"""Benchmark the STARS models against a straightforward reference, side by side in one run.
+
+For each configuration and size (N agents x T steps) it measures, for our model and for the
+reference:
+
+- training throughput (graphs/s: forward + backward + AdamW step on batches of B graphs),
+- peak memory during training (CUDA: ``max_memory_allocated``; CPU: growth of the process's peak
+  RSS, each case in a fresh subprocess so peaks do not mix), and the bytes autograd saves for
+  backward in one training forward (exact on any device),
+- inference time per window (eval, batches of B),
+
+and checks that both give the same ``mu`` (same weights, batches where every pair is valid).
+Timed batches are realistic: N varies from N/4 to N within a batch (padded to N), half the
+humans are seen over only part of the window (entering / leaving) and 5% of steps are unobserved.
+
+The reference is what a direct implementation does: the edge Transformer over the padded
+sequences of all ``B x N x N`` pairs, and message passing over all ``N (N - 1)`` ordered pairs
+(Ho: ``torch_geometric.nn.TransformerConv`` with our weights copied in; He: our HEAT layers on the
+full edge list). Ours packs only the valid pairs and runs them in buckets of similar observed
+span, each trimmed to the steps its pairs observe.
+
+    .venv/bin/python bench/bench_model.py --configs cpu-ho,cpu-he --sizes 16x40,31x20 --batches 3
+    .venv/bin/python bench/bench_model.py --configs paper-ho,paper-he --device cuda --batches 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from stars.config import get_config  # noqa: E402
+from stars.model import DatasetSpec, StarsVAE, count_parameters  # noqa: E402
+from stars.model.testing import make_batch, random_scenarios, synthetic_info  # noqa: E402
+
+
+class PygHoCore(nn.Module):
+    """HoEncoder with PyG TransformerConv layers (weights copied from ours)."""
+
+    def __init__(self, core):
+        super().__init__()
+        from torch_geometric.nn import TransformerConv
+
+        self.core = core
+        self.convs = nn.ModuleList()
+        for conv in core.convs:
+            ref = TransformerConv(conv.lin_query.in_features, conv.out_channels, heads=conv.heads,
+                                  concat=conv.concat, beta=conv.beta, dropout=conv.dropout,
+                                  edge_dim=conv.lin_edge.in_features, root_weight=conv.root_weight)
+            ref.load_state_dict(conv.state_dict())
+            self.convs.append(ref)
+
+    def forward(self, node_attrs, is_robot, edge_emb, pair_index):
+        h = self.core.input(node_attrs, is_robot)
+        bsz, n, d = h.shape
+        b, i, j = pair_index.unbind(-1)
+        edge_index = torch.stack([b * n + j, b * n + i])
+        attention = []
+        for conv, norm in zip(self.convs, self.core.norms, strict=True):
+            out, (_, alpha) = conv(h.reshape(bsz * n, d), edge_index, edge_emb, return_attention_weights=True)
+            h = norm(h + self.core.drop(out.view(bsz, n, -1)))
+            dense = alpha.new_zeros(bsz, n, n, alpha.shape[-1])
+            dense[b, i, j] = alpha
+            attention.append(dense.mean(-1))
+        return h, attention
+
+
+def reference_of(model: StarsVAE) -> StarsVAE:
+    ref = copy.deepcopy(model)
+    ref.packed = False
+    for enc in ref.edge_encoders.values():
+        enc.buckets = 1  # one pass over the full padded token axis
+    if ref.variant == "ho":
+        ref.core = PygHoCore(ref.core)
+    return ref
+
+
+def setup_store(config_name: str, store_path: str, batch_size: int | None, device, seed: int = 0):
+    """A batch of ``B`` windows drawn (seeded) from a store's training split, as the trainer builds it."""
+    from stars.store import Store
+    from stars.train import StoreData, dataset_specs, fit_edge_scaler, to_device
+
+    store = Store(store_path)
+    cfg = get_config(config_name)
+    bsz = batch_size or cfg.batch_size
+    specs = dataset_specs([store], cfg)
+    data = StoreData([store], specs, "train", cfg, seed=seed)
+    data.index = [data.index[0][:2000]]
+    data.scaler = fit_edge_scaler(data)
+    torch.manual_seed(seed)
+    model = StarsVAE(cfg, specs).to(device)
+    items = data.draw(0)[0][:bsz]
+    return cfg, model, to_device(data.make(items), device), len(items)
+
+
+def setup(config_name: str, n: int, t: int, batch_size: int | None, device, seed: int = 0,
+          realistic: bool = False):
+    over = {"num_steps": t} if config_name.endswith("ho") else {}
+    cfg = get_config(config_name, over)
+    bsz = batch_size or cfg.batch_size
+    info = synthetic_info("bench", d_v=592, robot_attrs=True, window_steps=t)
+    torch.manual_seed(seed)
+    model = StarsVAE(cfg, [DatasetSpec.from_info(info, t)]).to(device)
+    if realistic:
+        # timing batches: N varies from N/4 to N (padded to N), half the humans enter or leave
+        # during the window, 5% of steps unobserved
+        windows = random_scenarios(bsz, info, t, n_range=(max(2, n // 4), n), seed=seed,
+                                   dropout_steps=0.05, partial=0.5)
+    else:
+        # equality batches: every agent valid at every step, so all N (N - 1) pairs are real
+        # and the reference's extra pairs are none
+        windows = random_scenarios(bsz, info, t, n_range=(n, n), seed=seed, dropout_steps=0.0)
+    batch = make_batch(windows, info, pad_to=n)
+    from stars.train import to_device
+
+    return cfg, model, to_device(batch, device), bsz
+
+
+def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    gen = torch.Generator(device=device).manual_seed(0)
+    amp = torch.autocast("cuda", dtype=torch.float16) if device.type == "cuda" else torch.autocast("cpu", enabled=False)
+    scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda")
+
+    def step():
+        model.train()
+        with amp:
+            out = model(batch, gen)
+            loss = model.loss(out, batch, 0.1)["total"]
+        opt.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+
+    def sync():
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    saved = saved_bytes(model, cfg, batch, gen, amp)
+    step()  # warm-up (counted in the CPU peak: RSS peaks cannot be reset)
+    sync()
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        step()
+    sync()
+    train_s = time.perf_counter() - t0
+    peak = (torch.cuda.max_memory_allocated() if device.type == "cuda"
+            else (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) * 1024)
+    model.eval()
+    with torch.no_grad(), amp:
+        model(batch)
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(batches):
+            mu = model(batch)["mu"]
+        sync()
+        infer_s = time.perf_counter() - t0
+    return {"graphs_per_s": bsz * batches / train_s, "peak_bytes": int(peak), "saved_bytes": saved,
+            "infer_ms_per_window": 1e3 * infer_s / (bsz * batches), "mu": mu.float().cpu()}
+
+
+def saved_bytes(model, cfg, batch, gen, amp) -> int:
+    """Bytes of the distinct tensors autograd keeps for backward in one training forward:
+    an exact, allocator-independent measure of the activation memory."""
+    seen: dict[tuple, int] = {}
+
+    def pack(t):
+        try:
+            key = (t.untyped_storage().data_ptr(), t.device.type)
+            seen[key] = t.untyped_storage().nbytes()
+        except RuntimeError:  # tensors without storage (e.g. wrappers)
+            pass
+        return t
+
+    model.train()
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t), amp:
+        out = model(batch, gen)
+        model.loss(out, batch, 0.1)["total"]
+    params = {p.untyped_storage().data_ptr() for p in model.parameters()}
+    return int(sum(v for (ptr, _), v in seen.items() if ptr not in params))
+
+
+def worker(args) -> dict:
+    """One (config, size, implementation) case; prints a JSON line."""
+    device = torch.device(args.device)
+    if args.size.startswith("store:"):
+        cfg, model, batch, bsz = setup_store(args.config, args.size[6:], args.batch_size, device)
+    else:
+        n, t = map(int, args.size.split("x"))
+        cfg, model, batch, bsz = setup(args.config, n, t, args.batch_size, device, realistic=True)
+    if args.impl == "reference":
+        model = reference_of(model)
+    res = measure(model, cfg, batch, bsz, args.batches, device)
+    res.pop("mu")
+    res.update(config=args.config, size=args.size, impl=args.impl, batch_size=bsz,
+               params=count_parameters(model), pairs=int(len(batch.pair_index)),
+               padded_pairs=int(batch.tau.shape[0] * batch.tau.shape[1] ** 2))
+    return res
+
+
+def equal_outputs(config: str, size: str, batch_size, device) -> float:
+    n, t = map(int, size.split("x"))
+    _, model, batch, _ = setup(config, n, t, min(batch_size or 4, 4), device)
+    ref = reference_of(model)
+    model.eval()
+    ref.eval()
+    with torch.no_grad():
+        a, b = model(batch)["mu"], ref(batch)["mu"]
+    return float((a - b).abs().max())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--configs", default="cpu-ho,cpu-he")
+    ap.add_argument("--sizes", default="16x40,31x20",
+                    help="NxT pairs, comma separated; 'store:PATH' times a batch drawn from a store")
+    ap.add_argument("--batches", type=int, default=3, help="timed batches per measurement")
+    ap.add_argument("--batch-size", type=int, default=None, help="default: the config's")
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--json", default=None, help="also write the results here")
+    # internal: one case in a subprocess
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--config", help=argparse.SUPPRESS)
+    ap.add_argument("--size", help=argparse.SUPPRESS)
+    ap.add_argument("--impl", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    if args.device == "auto":
+        args.device = "cuda" if torch.cuda.is_available() else "cpu"
+    if args.worker:
+        print(json.dumps(worker(args)))
+        return
+    name = torch.cuda.get_device_name() if args.device == "cuda" else f"CPU ({args.threads} thread(s))"
+    print(f"device: {name}; torch {torch.__version__}; timed batches: {args.batches}")
+    impls = ["ours"] + ([] if args.no_reference else ["reference"])
+    rows = []
+    for config in args.configs.split(","):
+        for size in args.sizes.split(","):
+            row = {"config": config, "size": size}
+            for impl in impls:
+                cmd = [sys.executable, __file__, "--worker", "--config", config, "--size", size,
+                       "--impl", impl, "--batches", str(args.batches), "--device", args.device,
+                       "--threads", str(args.threads)]
+                if args.batch_size:
+                    cmd += ["--batch-size", str(args.batch_size)]
+                out = subprocess.run(cmd, capture_output=True, text=True)
+                if out.returncode:
+                    print(out.stderr, file=sys.stderr)
+                    row[impl] = None
+                    continue
+                row[impl] = json.loads(out.stdout.strip().splitlines()[-1])
+            if not args.no_reference and not size.startswith("store:"):
+                row["max_abs_mu_diff"] = equal_outputs(config, size, args.batch_size, torch.device(args.device))
+            rows.append(row)
+            print_row(row)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+def print_row(row):
+    o, r = row.get("ours"), row.get("reference")
+    if o is None:
+        print(f"{row['config']:9s} N x T={row['size']:6s} failed")
+        return
+    size = row["size"] if not row["size"].startswith("store:") else Path(row["size"][6:]).name
+    line = (f"{row['config']:9s} N x T={size:6s} B={o['batch_size']:3d} params={o['params']:>10,} "
+            f"pairs {o.get('pairs', 0)}/{o.get('padded_pairs', 0)} | ours: "
+            f"{o['graphs_per_s']:8.3g} graphs/s, peak {o['peak_bytes'] / 2**20:8.1f} MiB "
+            f"(saved for backward {o['saved_bytes'] / 2**20:7.1f} MiB), "
+            f"{o['infer_ms_per_window']:7.2f} ms/window")
+    if r:
+        line += (f" | reference: {r['graphs_per_s']:8.3g} graphs/s, peak {r['peak_bytes'] / 2**20:8.1f} MiB "
+                 f"(saved {r['saved_bytes'] / 2**20:7.1f} MiB), "
+                 f"{r['infer_ms_per_window']:7.2f} ms/window | speed x{o['graphs_per_s'] / r['graphs_per_s']:.2f}, "
+                 f"memory x{max(r['peak_bytes'], 1) / max(o['peak_bytes'], 1):.2f} less "
+                 f"(saved x{max(r['saved_bytes'], 1) / max(o['saved_bytes'], 1):.2f}), "
+                 + (f"max |mu diff| {row['max_abs_mu_diff']:.2e}" if "max_abs_mu_diff" in row else ""))
+    print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
