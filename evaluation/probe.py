@@ -43,6 +43,8 @@ class ProbeConfig:
     """Epochs without a validation-loss improvement before a probe stops (paper: 20)."""
     class_weight: bool = False
     """Weight classes inversely to their frequency in the probe's training subset ("balanced")."""
+    min_delta: float = 1e-4
+    """Relative validation-loss decrease that counts as an improvement for early stopping."""
 
 
 @dataclass
@@ -92,7 +94,33 @@ def fit_probes(x_train: np.ndarray, y_train: np.ndarray, levels: np.ndarray, num
     :func:`evaluation.subsets.entry_levels` (item ``k`` is in fraction ``f``'s subset of seed
     ``s`` iff ``levels[s, k] <= f``); ``x_val [m, d]``, ``y_val [m]`` the validation split,
     shared by all probes. ``progress`` is an optional callable ``(epoch, active)``.
+
+    A fraction whose subset is every training item (100%) is the same probe for every seed (a
+    probe has no randomness of its own), so it is trained once and shared.
     """
+    levels = np.asarray(levels, dtype=np.int64)
+    S, F = levels.shape[0], int(num_fractions)
+    full = [f for f in range(F) if (levels <= f).all()]
+    if S > 1 and full:
+        f0 = full[0]
+        parts = []
+        if f0 > 0:
+            parts.append(_fit_stack(x_train, y_train, np.minimum(levels, f0), f0, x_val, y_val,
+                                    num_classes, binary, config, progress))
+        one = _fit_stack(x_train, y_train, np.zeros((1, levels.shape[1]), np.int64), 1, x_val, y_val,
+                         num_classes, binary, config, progress if f0 == 0 else None)
+        rep = F - f0
+        parts.append(ProbeFit(one.weight.expand(S, rep, -1, -1).clone(), one.bias.expand(S, rep, -1).clone(),
+                              np.broadcast_to(one.best_epoch, (S, rep)).copy(),
+                              np.broadcast_to(one.best_val_loss, (S, rep)).copy(), binary))
+        return ProbeFit(torch.cat([p.weight for p in parts], 1), torch.cat([p.bias for p in parts], 1),
+                        np.concatenate([p.best_epoch for p in parts], 1),
+                        np.concatenate([p.best_val_loss for p in parts], 1), binary)
+    return _fit_stack(x_train, y_train, levels, F, x_val, y_val, num_classes, binary, config, progress)
+
+
+def _fit_stack(x_train, y_train, levels, num_fractions, x_val, y_val, num_classes, binary,
+               config, progress) -> ProbeFit:
     cfg = config or ProbeConfig()
     x_train = np.asarray(x_train, dtype=np.float32)
     y_train = np.asarray(y_train, dtype=np.int64)
@@ -111,12 +139,12 @@ def fit_probes(x_train: np.ndarray, y_train: np.ndarray, levels: np.ndarray, num
     if not (counts == counts[:1]).all():
         raise ValueError("subsets of different seeds have different block sizes")
     bounds = np.concatenate([[0], np.cumsum(counts[0])])
-    xb, yb = [], []
+    xb, xbt, yb = [], [], []
     for b in range(F):
         idx = order[:, bounds[b]:bounds[b + 1]]  # [S, n_b]
         xb.append(torch.from_numpy(x_train[idx]))  # [S, n_b, d]
+        xbt.append(xb[-1].transpose(1, 2).contiguous())  # [S, d, n_b] for the weight gradient
         yb.append(torch.from_numpy(y_train[idx]))  # [S, n_b]
-
     # Per-probe standardisation statistics from the probe's own subset (float64 sums).
     x64 = [t.double() for t in xb]
     sums = torch.stack([t.sum(1) for t in x64], 1).cumsum(1)  # [S, F, d]
@@ -142,8 +170,8 @@ def fit_probes(x_train: np.ndarray, y_train: np.ndarray, levels: np.ndarray, num
     norm = (cw * onehot_counts).sum(-1).float().clamp(min=1e-12)  # [S, F]
     cw = cw.float()
 
-    W = torch.zeros(S, F, d, C, requires_grad=True)
-    B = torch.zeros(S, F, C, requires_grad=True)
+    W = torch.zeros(S, F, d, C)
+    B = torch.zeros(S, F, C)
     opt = torch.optim.AdamW([W, B], lr=cfg.lr, weight_decay=cfg.weight_decay)
     xv = torch.from_numpy(np.asarray(x_val, dtype=np.float32))
     yv = torch.from_numpy(np.asarray(y_val, dtype=np.int64))
@@ -158,31 +186,74 @@ def fit_probes(x_train: np.ndarray, y_train: np.ndarray, levels: np.ndarray, num
         b_eff = B - torch.einsum("sfd,sfdc->sfc", mean / sd, W)
         return w_eff, b_eff
 
+    # Per-item class weight / probe normaliser, per block: [S, n_b, F-b].
+    item_w = [torch.gather(cw[:, b:].unsqueeze(1).expand(-1, yb[b].shape[1], -1, -1), -1,
+                           yb[b][:, :, None, None].expand(-1, -1, F - b, 1))[..., 0]
+              / norm[:, None, b:] for b in range(F)]
+    onehot = [torch.nn.functional.one_hot(yb[b], K).float()[:, :, None, :C] if not binary
+              else yb[b].float()[:, :, None, None] for b in range(F)]
+
+    live = None  # seeds with an active probe; the block tensors are compacted to them
+
     for epoch in range(1, cfg.max_epochs + 1):
-        opt.zero_grad(set_to_none=True)
-        w_eff, b_eff = folded()
-        total = torch.zeros(S, F)
-        for b in range(F):
-            if xb[b].shape[1] == 0:
-                continue
-            wb = w_eff[:, b:].permute(0, 2, 1, 3).reshape(S, d, (F - b) * C)
-            z = torch.bmm(xb[b], wb).reshape(S, -1, F - b, C) + b_eff[:, None, b:]  # [S, n_b, F-b, C]
-            y = yb[b][:, :, None].expand(-1, -1, F - b)  # [S, n_b, F-b]
-            per = _loss(z, y, binary)
-            wts = torch.gather(cw[:, b:].unsqueeze(1).expand(-1, y.shape[1], -1, -1), -1,
-                               y.unsqueeze(-1))[..., 0]  # [S, n_b, F-b]
-            total[:, b:] = total[:, b:] + (per * wts).sum(1)
-        (total / norm).sum().backward()
+        # The gradient of the (weighted) cross-entropy is written out, (p - y) x / norm: it
+        # avoids autograd's copies of the data and is what autograd would compute.
+        with torch.no_grad():
+            w_eff, b_eff = folded()
+            g_w = torch.zeros(S, F, d, C)
+            g_b = torch.zeros(S, F, C)
+            act = (wait < cfg.patience).numpy()
+            seeds_live = np.flatnonzero(act.any(1))
+            if live is None or len(seeds_live) < len(live):
+                # rare (at most S times): copy the live seeds' blocks once, not every epoch
+                live = seeds_live
+                sel = torch.from_numpy(live)
+                cxb = [t[sel] for t in xb]
+                cxbt = [t[sel] for t in xbt]
+                con = [t[sel] for t in onehot]
+                ciw = [t[sel] for t in item_w]
+            sl = torch.from_numpy(live)
+            L = len(live)
+            # fractions below f_lo have stopped for every seed: their columns are skipped
+            f_lo = int(np.flatnonzero(act[live].any(0))[0])
+            we, be = w_eff[sl], b_eff[sl]
+            gw = torch.zeros(L, F, d, C)
+            gb = torch.zeros(L, F, C)
+            for b in range(F):
+                nb = cxb[b].shape[1]
+                lo = max(b, f_lo)
+                if nb == 0:
+                    continue
+                wb = we[:, lo:].permute(0, 2, 1, 3).reshape(L, d, (F - lo) * C)
+                z = torch.bmm(cxb[b], wb).reshape(L, nb, F - lo, C) + be[:, None, lo:]
+                if binary:
+                    p = torch.sigmoid(z)
+                else:  # torch.softmax is slow over a last axis of a few classes on CPU
+                    p = (z - z.amax(-1, keepdim=True)).exp_()
+                    p = p / p.sum(-1, keepdim=True)
+                g = (p - con[b]) * ciw[b][:, :, lo - b:, None]  # [L, n_b, F-lo, C]
+                gb[:, lo:] += g.sum(1)
+                gw[:, lo:] += torch.bmm(cxbt[b], g.reshape(L, nb, (F - lo) * C)).reshape(
+                    L, d, F - lo, C).permute(0, 2, 1, 3)
+            g_w[sl], g_b[sl] = gw, gb
+            # chain rule through the folded standardisation
+            W.grad = g_w / sd[..., None] - (mean / sd)[..., None] * g_b[:, :, None, :]
+            B.grad = g_b
         opt.step()
 
         with torch.no_grad():
             w_eff, b_eff = folded()
-            zv = (xv @ w_eff.permute(2, 0, 1, 3).reshape(d, S * F * C)).reshape(-1, S, F, C)
-            zv = zv.permute(1, 2, 0, 3) + b_eff[:, :, None, :]  # [S, F, m, C]
-            per = _loss(zv, yv, binary)  # [S, F, m]
-            wv = cw[:, :, yv]  # [S, F, m]
-            vloss = (per * wv).sum(-1) / wv.sum(-1).clamp(min=1e-12)
-            better = vloss < best_loss
+            # validation loss of the live seeds' columns >= f_lo only; others stay +inf (stopped)
+            nf = F - f_lo
+            wl = w_eff[sl, f_lo:]
+            zv = (xv @ wl.permute(2, 0, 1, 3).reshape(d, L * nf * C)).reshape(-1, L, nf, C)
+            zv = zv.permute(1, 2, 0, 3) + b_eff[sl, f_lo:, None, :]  # [L, nf, m, C]
+            per = _loss(zv, yv, binary)  # [L, nf, m]
+            wv = cw[sl, f_lo:][:, :, yv]  # [L, nf, m]
+            vloss = torch.full((S, F), float("inf"))
+            vloss[sl[:, None], torch.arange(f_lo, F)[None, :]] = (per * wv).sum(-1) / wv.sum(-1).clamp(min=1e-12)
+            # a probe that has stopped stays stopped: later dips of its loss do not count
+            better = (vloss < best_loss * (1 - cfg.min_delta)) & (wait < cfg.patience)
             best_loss = torch.where(better, vloss, best_loss)
             best_epoch = torch.where(better, torch.full_like(best_epoch, epoch), best_epoch)
             best_w = torch.where(better[..., None, None], w_eff, best_w)

@@ -1,0 +1,182 @@
+"""``stars evaluate``: probe frozen latents against baselines and write a report.
+
+Three ways in::
+
+    stars evaluate --run runs/he --run runs/ho --data synthetic.h5 --tasks cause competence \\
+        --fractions 0.01 0.05 0.1 0.25 0.5 1 --seeds 10 --out reports/synthetic
+    stars evaluate --experiment experiments/transfer.toml --out reports/transfer
+    stars evaluate --predictions vlm.csv [--macro-classes avoid follow not_consider] [--out DIR]
+
+Command-line options override the experiment file's fields.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from stars.errors import UserError
+
+
+def add_arguments(parser):
+    parser.add_argument("--run", action="append", default=None, metavar="RUN_DIR",
+                        help="pretrained run folder (repeat for several)")
+    parser.add_argument("--data", default=None, metavar="STORE.h5", help="the store to probe")
+    parser.add_argument("--experiment", default=None, metavar="FILE.toml",
+                        help="experiment file (TOML or JSON, see docs/evaluation.md)")
+    parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                        help="label names, optionally NAME:CLASS,CLASS for the macro subset (default: all labels)")
+    parser.add_argument("--fractions", nargs="+", default=None, metavar="F", help="label fractions in (0, 1]")
+    parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default 10)")
+    parser.add_argument("--baseline-seeds", type=int, default=None,
+                        help="seeds for the costly baselines (mlp, random-forest, supervised)")
+    parser.add_argument("--baselines", nargs="*", default=None, metavar="NAME",
+                        help="weighted-random mlp autoencoder random-forest random-encoder supervised "
+                             "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
+    parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME", help="robot bystander")
+    parser.add_argument("--class-weight", action="store_true", default=None, help="balanced class weights")
+    parser.add_argument("--no-plots", action="store_true", help="skip the latent projections")
+    parser.add_argument("--allow-transfer", action="store_true", default=None,
+                        help="probe a store of another dataset than the run's (Ho only)")
+    parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME")
+    parser.add_argument("--predictions", default=None, metavar="FILE.csv",
+                        help="score external per-item predictions instead (see docs/evaluation.md)")
+    parser.add_argument("--classes", nargs="+", default=None, help="--predictions: class vocabulary")
+    parser.add_argument("--macro-classes", nargs="+", default=None, help="--predictions: macro-F1 subset")
+    parser.add_argument("--positive", default=None, help="--predictions: positive class of a binary task")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def _command_line(args) -> str:
+    """The command, rebuilt from the parsed options (so it is right however ``main`` was called)."""
+    parts = ["stars", "evaluate"]
+    for key, value in vars(args).items():
+        if key in ("verb",) or value is None or value is False or value == []:
+            continue
+        flag = "--" + key.replace("_", "-")
+        if value is True:
+            parts.append(flag)
+        elif isinstance(value, list):
+            if key == "run":
+                for v in value:
+                    parts += [flag, str(v)]
+            else:
+                parts += [flag, *map(str, value)]
+        else:
+            parts += [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def build_experiment(args):
+    from evaluation.experiment import Experiment, load_experiment
+
+    exp = load_experiment(args.experiment) if args.experiment else Experiment()
+    if args.data is not None:
+        exp.data = args.data
+    if args.run:
+        exp.runs = list(args.run)
+    if args.tasks is not None:
+        exp.tasks = list(args.tasks)
+    if args.fractions is not None:
+        exp.fractions = list(args.fractions)
+    if args.seeds is not None:
+        exp.seeds = args.seeds
+    if args.baseline_seeds is not None:
+        exp.baseline_seeds = args.baseline_seeds
+    if args.baselines is not None:
+        exp.baselines = list(args.baselines)
+    if args.ablations is not None:
+        exp.ablations = list(args.ablations)
+    if args.class_weight:
+        exp.class_weight = True
+    if args.no_plots:
+        exp.latent_plots = False
+    if args.allow_transfer:
+        exp.allow_transfer = True
+    if not exp.data:
+        raise UserError("--data (or an --experiment file with data = ...) is required")
+    if not Path(exp.data).exists():
+        raise UserError(f"{exp.data}: store not found")
+    exp.validate("command line")
+    return exp
+
+
+def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | None = None,
+             extra_dirs: dict | None = None) -> Path:
+    """Pretrain what the experiment asks, run it, write the report; returns the report folder."""
+    from evaluation.experiment import run_experiment
+    from evaluation.report import write_report
+    from stars.store import Store
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    scratch = Path(tempfile.mkdtemp(dir=out.parent if out.parent.exists() else None, prefix=".eval-scratch-"))
+    try:
+        if exp.pretrain:
+            from stars.train import pretrain
+
+            for p in exp.pretrain:
+                rd = out.parent / f"{out.name}-runs" / p.get("name", "run")
+                if not (rd / "checkpoints" / "best.pt").exists():
+                    pretrain(p.get("data") or [exp.data], p.get("config", "cpu-he"), rd,
+                             seed=int(p.get("seed", 0)), epochs=p.get("epochs"), progress=progress,
+                             overrides=p.get("overrides"))
+                if str(rd) not in exp.runs:
+                    exp.runs.append(str(rd))
+        res = run_experiment(exp, out_dir=scratch, progress=progress)
+        with Store(exp.data) as s:
+            desc = f"`{exp.data}` (dataset {s.info.name!r}, {len(s)} windows)"
+        dirs = {"latents": scratch / "latents"}
+        dirs.update(extra_dirs or {})
+        write_report(res, out, title or exp.name, command, exp.to_dict(), desc,
+                     elapsed=time.perf_counter() - t0, extra_dirs=dirs)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return out
+
+
+def run_predictions(args) -> int:
+    from evaluation.predictions import score_predictions
+
+    rows = score_predictions(args.predictions, args.classes, args.macro_classes, args.positive)
+    lines = ["| method | task | metric | value | n |", "|---|---|---|---|---|"]
+    lines += [f"| {r['method']} | {r['task']} | {r['metric']} | {r['value']:.4f} | {r['n']} |" for r in rows]
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        import csv
+        import io
+        import os
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=["method", "task", "metric", "value", "n"], lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({**r, "value": repr(r["value"])})
+        for name, text in (("predictions_scores.csv", buf.getvalue()),
+                           ("predictions_scores.json", json.dumps(rows, indent=1)),
+                           ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
+                                                     f"```\n{_command_line(args)}\n```\n")):
+            tmp = out / f".{name}.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, out / name)
+        print(f"wrote {out}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
+    return 0
+
+
+def run(args) -> int:
+    if args.predictions:
+        return run_predictions(args)
+    exp = build_experiment(args)
+    if not args.out:
+        raise UserError("--out is required (the report folder)")
+    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress)
+    print(f"wrote {out}/report.md, results.csv, results.json, plots/"
+          + (", latents/" if (out / "latents").exists() else ""))
+    return 0

@@ -1,0 +1,536 @@
+"""Experiments as configuration: what pretrains, what is probed, which methods run.
+
+An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for example::
+
+    name = "synthetic-intents"
+    data = "data/synthetic.h5"              # the store that is probed
+    runs = ["runs/he", "runs/ho"]           # pretrained run folders (STARS-He / STARS-Ho)
+    tasks = ["cause", "competence", "surprise", "intention"]
+    fractions = [0.01, 0.05, 0.1, 0.25, 0.5, 1.0]
+    seeds = 10
+    baselines = ["weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder"]
+    ablations = ["robot", "bystander"]
+
+    [[pretrain]]                            # optional: runs to pretrain first (into OUT/runs/)
+    name = "he-synthetic-only"
+    config = "cpu-he"
+    data = ["data/synthetic.h5"]            # cross-dataset transfer: pretrain on another store
+    epochs = 10
+
+:func:`run_experiment` returns every number as rows ``(method, task, metric, fraction, seed,
+value)``; :mod:`evaluation.report` writes them. Everything random is drawn from the seeds, so
+two runs of one experiment write identical results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from evaluation.baselines import (
+    AEConfig,
+    MLPConfig,
+    mlp_sweep,
+    random_forest_sweep,
+    train_autoencoder,
+    weighted_random,
+)
+from evaluation.metrics import task_metrics
+from evaluation.probe import ProbeConfig, fit_probes
+from evaluation.readout import graph_readout, node_readout
+from evaluation.subsets import DEFAULT_FRACTIONS, check_fractions, entry_levels
+from evaluation.tasks import Items, LabelTable, Task, default_tasks, parse_task, task_items
+from stars.errors import UserError
+
+BASELINES = ("weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder",
+             "supervised", "raw-attributes", "raw-linear")
+"""Baseline names an experiment may list."""
+ABLATIONS = ("robot", "bystander")
+
+
+@dataclass
+class Experiment:
+    """One evaluation experiment (every field may be set in the experiment file)."""
+
+    name: str = "experiment"
+    """Name of the experiment (report title)."""
+    data: str = ""
+    """The store whose labels are probed."""
+    runs: list[str] = field(default_factory=list)
+    """Pretrained run folders; each becomes a method (its name from the run's variant)."""
+    pretrain: list[dict] = field(default_factory=list)
+    """Runs to pretrain first: ``{name, config, data: [stores], epochs, seed, overrides}``."""
+    tasks: list[str] = field(default_factory=list)
+    """Task specs ``NAME[:CLASS,...]`` (empty: every label of the store)."""
+    fractions: list[float] = field(default_factory=lambda: list(DEFAULT_FRACTIONS))
+    """Labelled-data fractions in (0, 1]."""
+    seeds: int | list[int] = 10
+    """Number of seeds (0..n-1) or an explicit list."""
+    baseline_seeds: int | None = None
+    """Seeds for the costly baselines (mlp, random-forest, supervised): the first k (None = all)."""
+    baselines: list[str] = field(default_factory=lambda: ["weighted-random", "mlp", "random-encoder"])
+    """Baselines to run (see ``BASELINES``)."""
+    ablations: list[str] = field(default_factory=list)
+    """Readout ablations of every run: ``robot`` (z_r only), ``bystander`` (mean z_h / z_i only)."""
+    class_weight: bool = False
+    """Balanced class weights in the probes' and MLP's loss."""
+    probe: dict = field(default_factory=dict)
+    """:class:`evaluation.probe.ProbeConfig` fields."""
+    mlp: dict = field(default_factory=dict)
+    """:class:`evaluation.baselines.MLPConfig` fields."""
+    autoencoder: dict = field(default_factory=dict)
+    """:class:`evaluation.baselines.AEConfig` fields (``d_latent`` defaults to the first run's d_z)."""
+    autoencoder_pool: list[str] = field(default_factory=list)
+    """Stores the autoencoder pretrains on (train split; default: the first run's stores, else ``data``)."""
+    supervised: dict = field(default_factory=dict)
+    """Supervised end-to-end baseline: ``{config, epochs}`` (default: the first He run's config)."""
+    latent_plots: bool = True
+    """Write PCA/t-SNE projections of node latents per run and node task."""
+    allow_transfer: bool = False
+    """Probe a store of a dataset a run was not trained on (Ho only; He refuses)."""
+    batch_size: int = 64
+    """Encoding batch size."""
+
+    @property
+    def seed_list(self) -> list[int]:
+        if isinstance(self.seeds, int):
+            if self.seeds < 1:
+                raise UserError(f"seeds: must be >= 1, got {self.seeds}")
+            return list(range(self.seeds))
+        return [int(s) for s in self.seeds]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "experiment") -> Experiment:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise UserError(f"{where}: unknown fields {unknown}; known: {sorted(known)}")
+        exp = cls(**d)
+        exp.validate(where)
+        return exp
+
+    def validate(self, where: str = "experiment"):
+        self.fractions = list(check_fractions(self.fractions))
+        for b in self.baselines:
+            if b not in BASELINES:
+                raise UserError(f"{where}: unknown baseline {b!r}; known: {list(BASELINES)}")
+        for a in self.ablations:
+            if a not in ABLATIONS:
+                raise UserError(f"{where}: unknown ablation {a!r}; known: {list(ABLATIONS)}")
+        for name, cls in (("probe", ProbeConfig), ("mlp", MLPConfig), ("autoencoder", AEConfig)):
+            known = {f.name for f in dataclasses.fields(cls)}
+            bad = sorted(set(getattr(self, name)) - known)
+            if bad:
+                raise UserError(f"{where}: [{name}] unknown fields {bad}; known: {sorted(known)}")
+        _ = self.seed_list
+        if not self.data:
+            raise UserError(f"{where}: no store to probe (data = ...)")
+
+
+def load_experiment(path) -> Experiment:
+    """Read an experiment file (``.toml`` or ``.json``); relative paths are taken from its folder."""
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"{path}: experiment file not found")
+    text = path.read_text()
+    try:
+        if path.suffix == ".json":
+            d = json.loads(text)
+        else:
+            import tomllib
+
+            d = tomllib.loads(text)
+    except (ValueError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: cannot parse ({e})") from None
+    base = path.parent
+
+    def rel(p):
+        return str(p) if Path(p).is_absolute() else str(base / p)
+
+    if "data" in d:
+        d["data"] = rel(d["data"])
+    d["runs"] = [rel(p) for p in d.get("runs", [])]
+    d["autoencoder_pool"] = [rel(p) for p in d.get("autoencoder_pool", [])]
+    for p in d.get("pretrain", []):
+        p["data"] = [rel(x) for x in p.get("data", [])]
+    return Experiment.from_dict(d, where=str(path))
+
+
+# --------------------------------------------------------------------------- results
+
+@dataclass
+class TaskData:
+    """A task's items and the seeds' nested subsets, shared by every method."""
+
+    task: Task
+    items: Items
+    train: np.ndarray
+    val: np.ndarray
+    test: np.ndarray
+    levels: np.ndarray
+    """``[S, n_train]`` entry levels (:func:`evaluation.subsets.entry_levels`)."""
+    num_fractions: int
+
+    @property
+    def y_train(self):
+        return self.items.y[self.train]
+
+    @property
+    def y_val(self):
+        return self.items.y[self.val]
+
+    @property
+    def y_test(self):
+        return self.items.y[self.test]
+
+
+@dataclass
+class Results:
+    """Every number of an experiment."""
+
+    rows: list[dict] = field(default_factory=list)
+    """``{method, task, metric, fraction, seed, value}``."""
+    methods: list[str] = field(default_factory=list)
+    tasks: list[Task] = field(default_factory=list)
+    fractions: list[float] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    """What was skipped and why, and other remarks for the report."""
+    latent_stats: list[dict] = field(default_factory=list)
+    """``{method, task, silhouette, knn_accuracy, k, png}``."""
+    extra: dict = field(default_factory=dict)
+
+    def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int]):
+        """Score ``preds [S, F, n_test]`` and append the rows."""
+        t = td.task
+        m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset)
+        if method not in self.methods:
+            self.methods.append(method)
+        for name, v in m.items():
+            for s, seed in enumerate(seeds):
+                for f, frac in enumerate(self.fractions):
+                    self.rows.append(dict(method=method, task=t.name, metric=name, fraction=frac,
+                                          seed=int(seed), value=float(v[s, f])))
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc="evaluate", disable=not enabled, file=sys.stderr,
+                        dynamic_ncols=True)
+
+    def step(self, what: str):
+        self.bar.set_postfix_str(what[:60])
+        self.bar.update(1)
+
+    def note(self, what: str):
+        self.bar.set_postfix_str(what[:60])
+
+    def close(self):
+        self.bar.close()
+
+
+# --------------------------------------------------------------------------- methods
+
+def method_name(cfg, run_dir: Path, taken: list[str]) -> str:
+    base = f"STARS-{cfg.variant.capitalize()}"
+    name = base
+    if name in taken:
+        name = f"{base} ({Path(run_dir).name})"
+    return name
+
+
+def _features(rows_feats, rows_window, rows_node, rows_tau, robot_code, td: TaskData, mode="full"):
+    it = td.items
+    if td.task.level == "graph":
+        return graph_readout(rows_feats, rows_window, rows_tau, robot_code, it.window, mode)
+    return node_readout(rows_feats, rows_window, rows_node, rows_tau, robot_code, it.window, it.node, mode)
+
+
+def _probe(x: np.ndarray, td: TaskData, pcfg: ProbeConfig) -> np.ndarray:
+    fit = fit_probes(x[td.train], td.y_train, td.levels, td.num_fractions, x[td.val], td.y_val,
+                     len(td.task.classes), td.task.binary, pcfg)
+    return fit.predict(x[td.test])
+
+
+def check_run_dataset(run_dir, infos, store_info, allow_transfer: bool, variant: str):
+    names = [i.name for i in infos]
+    if store_info.name in names:
+        return
+    if allow_transfer and variant == "ho":
+        return
+    raise UserError(f"{run_dir}: the run was trained on {names}, not on the store's dataset "
+                    f"{store_info.name!r}" + ("" if variant == "he" else
+                                              " (pass --allow-transfer to probe a Ho run across datasets)"))
+
+
+def load_run_checked(run_dir):
+    """``stars.train.load_run`` with the run-folder checks of this harness (UserError)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise UserError(f"{run_dir}: run folder not found")
+    ckpt = run_dir / "checkpoints"
+    if not ckpt.is_dir() or not any(ckpt.glob("*.pt")):
+        raise UserError(f"{run_dir}: no checkpoint (expected {ckpt}/best.pt or last.pt)")
+    from stars.train import load_run
+
+    return load_run(run_dir)
+
+
+def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool = True,
+                   tasks_override: list[Task] | None = None) -> Results:
+    """Run every method of ``exp`` on every task; returns :class:`Results` (nothing written)."""
+    import torch
+
+    from stars.store import Store
+
+    exp.validate()
+    seeds = exp.seed_list
+    fractions = list(check_fractions(exp.fractions))
+    F = len(fractions)
+    store = Store(exp.data)
+    info = store.info
+    table = LabelTable.from_store(store)
+    tasks = tasks_override or ([parse_task(t, info, where=str(exp.data)) for t in exp.tasks]
+                               if exp.tasks else default_tasks(info))
+    if not tasks:
+        raise UserError(f"{exp.data}: the store has no labels to probe")
+    res = Results(fractions=fractions, tasks=tasks)
+
+    # Runs: check everything before the long work starts.
+    run_dirs = [Path(r) for r in exp.runs]
+    loaded = [load_run_checked(r) for r in run_dirs]
+    for r, (_, cfg, _, infos) in zip(run_dirs, loaded, strict=True):
+        check_run_dataset(r, infos, info, exp.allow_transfer, cfg.variant)
+
+    tds: list[TaskData] = []
+    for t in tasks:
+        items = task_items(table, t, where=str(exp.data))
+        train, val, test = items.index("train"), items.index("val"), items.index("test")
+        levels = entry_levels(items.y[train], fractions, seeds)
+        td = TaskData(t, items, train, val, test, levels, F)
+        tds.append(td)
+
+    k_costly = len(seeds) if exp.baseline_seeds is None else max(1, min(len(seeds), int(exp.baseline_seeds)))
+    pcfg = ProbeConfig(**{**exp.probe, "class_weight": exp.class_weight or exp.probe.get("class_weight", False)})
+    mcfg = MLPConfig(**{**exp.mlp, "class_weight": exp.class_weight or exp.mlp.get("class_weight", False)})
+    # One intra-op thread unless asked: the probes' products are small, and on a shared
+    # machine extra threads spin rather than help.
+    import os
+
+    torch.set_num_threads(int(os.environ.get("STARS_EVAL_THREADS", "1")))
+
+    n_steps = len(tds) * (len(loaded) * (1 + len(exp.ablations)) + len(exp.baselines)) + 1
+    bar = _Progress(n_steps, progress)
+    robot = info.robot_code
+    plots = []
+    try:
+        # ---- STARS runs (frozen mu, Eq. 7 readouts, linear probes)
+        names: list[str] = []
+        from stars.encode import encode_store
+
+        for r, ld in zip(run_dirs, loaded, strict=True):
+            name = method_name(ld[1], r, names)
+            names.append(name)
+            bar.note(f"encode {name}")
+            lat = encode_store(ld, exp.data, batch_size=exp.batch_size)
+            for td in tds:
+                x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td)
+                res.add(name, td, _probe(x, td, pcfg), seeds)
+                bar.step(f"{name} {td.task.name}")
+                if exp.latent_plots and td.task.level == "node":
+                    plots.append((name, td, lat))
+                for ab in exp.ablations:
+                    x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td, mode=ab)
+                    res.add(f"{name} ({ab} only)", td, _probe(x, td, pcfg), seeds)
+                    bar.step(f"{name} {ab} {td.task.name}")
+
+        raw = None
+
+        def raw_rows_cached():
+            nonlocal raw
+            if raw is None:
+                from evaluation.raw import raw_rows
+
+                bar.note("raw features")
+                raw = raw_rows(store, info)
+            return raw
+
+        for b in exp.baselines:
+            if b == "weighted-random":
+                for td in tds:
+                    p = weighted_random(td.y_train, td.levels, F, len(td.test), len(td.task.classes), seeds)
+                    res.add("Weighted random", td, p, seeds)
+                    bar.step(f"weighted random {td.task.name}")
+            elif b == "mlp":
+                rw = raw_rows_cached()
+                for td in tds:
+                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    p = mlp_sweep(x[td.train], td.y_train, td.levels[:k_costly], F, x[td.val], td.y_val,
+                                  x[td.test], len(td.task.classes), td.task.binary, seeds[:k_costly], mcfg)
+                    res.add("MLP (raw)", td, p, seeds[:k_costly])
+                    bar.step(f"MLP {td.task.name}")
+            elif b == "raw-linear":
+                rw = raw_rows_cached()
+                for td in tds:
+                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    res.add("Linear (raw)", td, _probe(x, td, pcfg), seeds)
+                    bar.step(f"linear raw {td.task.name}")
+            elif b == "random-forest":
+                rw = raw_rows_cached()
+                for td in tds:
+                    if td.task.level != "graph":
+                        bar.step("random forest: graph tasks only")
+                        continue
+                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    p = random_forest_sweep(x[td.train], td.y_train, td.levels[:k_costly], F, x[td.test],
+                                            seeds[:k_costly])
+                    res.add("Random forest (raw)", td, p, seeds[:k_costly])
+                    bar.step(f"random forest {td.task.name}")
+                if not any(td.task.level == "graph" for td in tds):
+                    res.notes.append("Random forest: graph-level tasks only (as in the paper); none requested.")
+            elif b == "autoencoder":
+                rw = raw_rows_cached()
+                codes = _autoencoder_codes(exp, loaded, run_dirs, store, rw, seeds[0], bar)
+                for td in tds:
+                    x = _features(codes, rw.window, rw.node, rw.tau, robot, td)
+                    res.add("Autoencoder (no graph)", td, _probe(x, td, pcfg), seeds)
+                    bar.step(f"autoencoder {td.task.name}")
+            elif b == "random-encoder":
+                if not loaded:
+                    res.notes.append("Random encoder: skipped (needs a run to copy the architecture from).")
+                    for _ in tds:
+                        bar.step("random encoder skipped")
+                    continue
+                for r, ld in zip(run_dirs, loaded, strict=True):
+                    rnd = _random_encoder(ld, r, seeds[0])
+                    lat = encode_store(rnd, exp.data, batch_size=exp.batch_size)
+                    label = f"Random encoder ({ld[1].variant.capitalize()})"
+                    if label in res.methods:
+                        label = f"{label[:-1]}, {r.name})"
+                    for td in tds:
+                        x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td)
+                        res.add(label, td, _probe(x, td, pcfg), seeds)
+                    if exp.latent_plots:
+                        plots.extend((label, td, lat) for td in tds if td.task.level == "node")
+                for _ in tds:
+                    bar.step("random encoder")
+            elif b == "raw-attributes":
+                if not info.node_attr_dim or not info.has_attributes.get("robot", False):
+                    res.notes.append(f"Raw robot-node attributes: skipped (dataset {info.name!r} has no robot attributes).")
+                    for _ in tds:
+                        bar.step("raw attributes skipped")
+                    continue
+                from evaluation.raw import attribute_rows
+
+                ar = attribute_rows(store, info)
+                for td in tds:
+                    if td.task.level != "graph":  # the robot's own attributes say nothing per pedestrian
+                        bar.step("raw attributes: graph tasks only")
+                        continue
+                    x = _features(ar.feats, ar.window, ar.node, ar.tau, robot, td, mode="robot")
+                    res.add("Raw robot attributes", td, _probe(x, td, pcfg), seeds)
+                    bar.step(f"raw attributes {td.task.name}")
+            elif b == "supervised":
+                from evaluation.supervised import supervised_sweep
+
+                for td in tds:
+                    p, label, note = supervised_sweep(exp, loaded, run_dirs, td, seeds[:k_costly], fractions)
+                    if p is not None:
+                        res.add(label, td, p, seeds[:k_costly])
+                    if note and note not in res.notes:
+                        res.notes.append(note)
+                    bar.step(f"supervised {td.task.name}")
+        # ---- latent space analysis
+        if plots and out_dir is not None:
+            from evaluation.latent import plot_projections, separation
+
+            bar.note("latent projections")
+            (Path(out_dir) / "latents").mkdir(parents=True, exist_ok=True)
+            for name, td, lat in plots:
+                x = node_readout(lat.mu, lat.window, lat.node, lat.tau, robot, td.items.window,
+                                 td.items.node, mode="bystander")
+                st = separation(x, td.items.y, td.train, td.test, seed=seeds[0])
+                slug = "".join(ch if ch.isalnum() else "_" for ch in f"{name}_{td.task.name}").strip("_")
+                png = Path(out_dir) / "latents" / f"{slug}.png"
+                plot_projections(x, td.items.y, td.task.classes, f"{name}: node latents z_i by {td.task.name}",
+                                 png, st, seed=seeds[0])
+                res.latent_stats.append(dict(method=name, task=td.task.name, png=str(png.relative_to(out_dir)), **st))
+        bar.step("done")
+    finally:
+        bar.close()
+        store.close()
+    res.extra["counts"] = {td.task.name: {"train": int(len(td.train)), "val": int(len(td.val)),
+                                          "test": int(len(td.test)),
+                                          "subset_sizes": [int((td.levels[0] <= f).sum()) for f in range(F)]}
+                           for td in tds}
+    res.extra["costly_seeds"] = seeds[:k_costly]
+    return res
+
+
+def _random_encoder(loaded, run_dir, seed: int):
+    """The run's architecture with fresh (seeded) weights and the run's scaler: no pretraining."""
+    import json as _json
+
+    from stars.model import DatasetSpec
+    from stars.train import build_model
+
+    model, cfg, scaler, infos = loaded
+    run_info = _json.loads((Path(run_dir) / "run.json").read_text())
+    specs = [DatasetSpec.from_dict(d) for d in run_info["datasets"]]
+    rnd = build_model(cfg, specs, seed=int(np.random.SeedSequence([seed, 0xE4C]).generate_state(1)[0]) % (2**31))
+    # The untrained encoder shares only the input standardisation of the trained one: without
+    # it the raw 592-d attributes would swamp the random projection.
+    rnd.load_state_dict({k: v for k, v in model.state_dict().items() if k.startswith("attr_")}, strict=False)
+    rnd.eval()
+    return rnd, cfg, scaler, infos
+
+
+def _autoencoder_codes(exp: Experiment, loaded, run_dirs, store, rw, seed: int, bar) -> np.ndarray:
+    """Pretrain the no-graph autoencoder on the pool's training windows; codes of every row of ``rw``."""
+    import json as _json
+
+    from evaluation.raw import raw_rows
+    from stars.store import Store
+
+    pool = list(exp.autoencoder_pool)
+    if not pool and run_dirs:
+        pool = _json.loads((Path(run_dirs[0]) / "run.json").read_text()).get("data", [])
+    if not pool:
+        pool = [exp.data]
+    t_steps = int(rw.feats.shape[1] // 24) if store.info.node_attr_dim == 0 else None
+    xs_tr, xs_va = [], []
+    for p in pool:
+        if Path(p).resolve() == Path(exp.data).resolve():
+            s, own = store, True
+        else:
+            s, own = Store(p), False
+        try:
+            if s.info.node_attr_dim != store.info.node_attr_dim:
+                continue  # a different attribute layout cannot share the autoencoder
+            for split, acc in (("train", xs_tr), ("val", xs_va)):
+                idx = s.indices(split)
+                if own:
+                    keep = np.isin(rw.window, idx)
+                    acc.append(rw.feats[keep])
+                else:
+                    rr = raw_rows((s[int(i)] for i in idx), s.info, num_steps=t_steps, window_ids=idx)
+                    acc.append(rr.feats)
+        finally:
+            if not own:
+                s.close()
+    cfg_d = dict(exp.autoencoder)
+    if "d_latent" not in cfg_d and loaded:
+        cfg_d["d_latent"] = int(loaded[0][1].d_latent)
+    cfg = AEConfig(**cfg_d)
+    bar.note("autoencoder pretraining")
+    ae, _ = train_autoencoder(np.concatenate(xs_tr), np.concatenate(xs_va), cfg, seed=seed)
+    return ae.encode(rw.feats)

@@ -1,0 +1,221 @@
+"""Reports: Table-1-style Markdown, every number in CSV and JSON, data-efficiency plots.
+
+The folder is built under a temporary name beside the target and swapped in when complete, so
+an interrupted evaluation leaves the previous report untouched. ``results.csv`` and
+``results.json`` hold no timings or paths of temporary files: the same experiment and seeds give
+byte-identical files.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from evaluation.experiment import Results
+
+CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
+
+
+def summarise(res: Results) -> list[dict]:
+    """Mean and standard deviation (over seeds, ddof=0) per method, task, metric and fraction."""
+    groups: dict[tuple, list[float]] = {}
+    for r in res.rows:
+        groups.setdefault((r["method"], r["task"], r["metric"], r["fraction"]), []).append(r["value"])
+    out = []
+    for (m, t, k, f), v in groups.items():
+        a = np.asarray(v, np.float64)
+        out.append(dict(method=m, task=t, metric=k, fraction=f, mean=float(a.mean()),
+                        std=float(a.std()), n=int(a.size)))
+    return out
+
+
+def _lookup(summary):
+    return {(s["method"], s["task"], s["metric"], s["fraction"]): s for s in summary}
+
+
+def _pct(f: float) -> str:
+    return f"{f * 100:g}%"
+
+
+def results_csv(res: Results) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_FIELDS)
+    for r in res.rows:
+        w.writerow([r["method"], r["task"], r["metric"], repr(float(r["fraction"])), r["seed"],
+                    repr(float(r["value"]))])
+    return buf.getvalue()
+
+
+def headline_table(res: Results, task, summary) -> str:
+    """Markdown table method x fraction of the task's headline metric, best mean in bold."""
+    look = _lookup(summary)
+    metric = task.headline
+    methods = [m for m in res.methods if (m, task.name, metric, res.fractions[0]) in look]
+    n_max = max((s["n"] for s in summary), default=0)
+    best = {}
+    for f in res.fractions:
+        vals = [look[(m, task.name, metric, f)]["mean"] for m in methods]
+        best[f] = max(vals) if vals else None
+    lines = ["| Method | " + " | ".join(_pct(f) for f in res.fractions) + " |",
+             "|---|" + "---|" * len(res.fractions)]
+    for m in methods:
+        cells = []
+        for f in res.fractions:
+            s = look[(m, task.name, metric, f)]
+            txt = f"{s['mean']:.3f} ± {s['std']:.3f}"
+            if best[f] is not None and np.isclose(s["mean"], best[f], rtol=0, atol=5e-4):
+                txt = f"**{txt}**"
+            cells.append(txt)
+        n = look[(m, task.name, metric, res.fractions[0])]["n"]
+        lines.append(f"| {m}{'' if n == n_max else f' ({n} seeds)'} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def class_table(res: Results, task, summary, fraction: float) -> str:
+    """Per-class F1, accuracy and probability of agreement of every method at one fraction."""
+    look = _lookup(summary)
+    metrics = [f"f1/{c}" for c in task.classes] + ["accuracy", "pa"]
+    head = [f"F1 {c}" for c in task.classes] + ["accuracy", "PA"]
+    lines = ["| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
+    for m in res.methods:
+        if (m, task.name, metrics[0], fraction) not in look:
+            continue
+        cells = [f"{look[(m, task.name, k, fraction)]['mean']:.3f}" for k in metrics]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
+    """Headline metric against the labelled fraction (log axis), mean and +- std band per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    look = _lookup(summary)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    x = np.asarray(res.fractions) * 100
+    for m in res.methods:
+        if (m, task.name, task.headline, res.fractions[0]) not in look:
+            continue
+        mean = np.array([look[(m, task.name, task.headline, f)]["mean"] for f in res.fractions])
+        std = np.array([look[(m, task.name, task.headline, f)]["std"] for f in res.fractions])
+        ax.plot(x, mean, marker="o", label=m)
+        ax.fill_between(x, mean - std, mean + std, alpha=0.15)
+    if len(x) > 1:
+        ax.set_xscale("log")
+    ax.set_xticks(x)
+    ax.set_xticklabels([_pct(f) for f in res.fractions])
+    ax.set_xlabel("labelled training data")
+    ax.set_ylabel("F1" if task.binary else "macro F1")
+    ax.set_title(task.label)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def render_markdown(res: Results, summary, title: str, command: str, config: dict,
+                    data_desc: str, elapsed: float | None) -> str:
+    parts = [f"# Evaluation: {title}", "",
+             f"Probed store: {data_desc}", "",
+             "Frozen representations, one linear probe per task on standardised readouts "
+             "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`), early stopping on the "
+             "validation split; nested stratified label subsets shared by every method of a seed. "
+             "Mean ± std over seeds; best mean per column in bold.", ""]
+    counts = res.extra.get("counts", {})
+    for task in res.tasks:
+        c = counts.get(task.name, {})
+        parts += [f"## {task.label}", ""]
+        if c:
+            sizes = ", ".join(f"{_pct(f)}: {n}" for f, n in zip(res.fractions, c["subset_sizes"], strict=False))
+            parts += [f"{task.level}-level task; items train/val/test {c['train']}/{c['val']}/{c['test']}; "
+                      f"labelled subset sizes {sizes}.", ""]
+        parts += [headline_table(res, task, summary), "",
+                  f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
+                  f"Per class at {_pct(res.fractions[-1])} of the labels:", "",
+                  class_table(res, task, summary, res.fractions[-1]), ""]
+        if len(res.fractions) > 1:
+            parts += [f"Per class at {_pct(res.fractions[0])} of the labels:", "",
+                      class_table(res, task, summary, res.fractions[0]), ""]
+    if res.latent_stats:
+        parts += ["## Latent space", "",
+                  "Node latents `z_i` of labelled pedestrians; the numbers are measured in the full latent "
+                  "space (standardised): silhouette of the labels, and accuracy of a k-NN classifier fitted "
+                  "on the training split and scored on the test split.", "",
+                  "| Method | task | silhouette | k-NN accuracy | projection |", "|---|---|---|---|---|"]
+        for s in res.latent_stats:
+            parts.append(f"| {s['method']} | {s['task']} | {s['silhouette']:.3f} | {s['knn_accuracy']:.3f} "
+                         f"| [png]({s['png']}) |")
+        parts.append("")
+        for s in res.latent_stats:
+            parts += [f"![{s['method']} {s['task']}]({s['png']})", ""]
+    if res.notes:
+        parts += ["## Notes", ""] + [f"- {n}" for n in res.notes] + [""]
+    parts += ["## Reproduce", "", "```", command, "```", "", "Configuration:", "", "```json",
+              json.dumps(config, indent=2, sort_keys=True, default=str), "```", ""]
+    if elapsed is not None:
+        parts += [f"Wall time: {elapsed:.1f} s.", ""]
+    parts += ["Every number: `results.csv` (one row per method, task, metric, fraction and seed) and "
+              "`results.json` (the same plus means and standard deviations).", ""]
+    return "\n".join(parts)
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in s)
+
+
+def write_report(res: Results, out_dir, title: str, command: str, config: dict, data_desc: str,
+                 elapsed: float | None = None, extra_dirs: dict[str, Path] | None = None) -> Path:
+    """Write ``report.md``, ``results.csv``, ``results.json``, ``plots/`` into ``out_dir`` atomically.
+
+    ``extra_dirs`` ({name: folder}) are moved into the report (e.g. the latent projections
+    written during the run, or a rerun recording).
+    """
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    try:
+        summary = summarise(res)
+        (tmp / "results.csv").write_text(results_csv(res))
+        (tmp / "results.json").write_text(json.dumps({
+            "title": title, "command": command, "config": config,
+            "fractions": res.fractions, "methods": res.methods,
+            "tasks": [dict(name=t.name, level=t.level, classes=list(t.classes),
+                           subset=None if t.subset is None else list(t.subset), headline=t.headline)
+                      for t in res.tasks],
+            "summary": summary, "rows": res.rows, "latent_space": res.latent_stats,
+            "notes": res.notes, "extra": res.extra}, indent=1, sort_keys=True, default=str))
+        (tmp / "plots").mkdir()
+        for task in res.tasks:
+            plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")
+        for name, d in (extra_dirs or {}).items():
+            if d is not None and Path(d).exists():
+                shutil.move(str(d), str(tmp / name))
+        if (tmp / "recording").is_dir():
+            for rrd in sorted((tmp / "recording").glob("*.rrd")):
+                res.notes.append(f"rerun recording of one test scene: `recording/{rrd.name}` "
+                                 f"(open with `rerun recording/{rrd.name}`).")
+        (tmp / "report.md").write_text(render_markdown(res, summary, title, command, config,
+                                                       data_desc, elapsed))
+        old = None
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
