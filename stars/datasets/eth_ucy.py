@@ -1,0 +1,495 @@
+"""ETH/UCY importer: real pedestrian crowds, one person put in the robot slot.
+
+Sources: ETH (Pellegrini et al., ICCV 2009) and UCY (Lerner et al., 2007), in two copies:
+
+- the 4-column files (``frame ped_id x y``, tab or space separated, metres; as redistributed by
+  ``abduallahmohamed/Social-STGCNN``): ``biwi_eth, biwi_hotel, crowds_zara01..03,
+  students001, students003, uni_examples``;
+- OpenTraj's (``crowdbotp/OpenTraj``) ``<scene>/obsmat.txt`` (``frame ped_id pos_x pos_z pos_y
+  v_x v_z v_y``) with ``groups.txt`` (one group of people walking together per line, ids as in
+  that ``obsmat.txt``): ``seq_eth, seq_hotel, zara01, zara02, students03``.
+
+Every annotation step is 0.4 s (2.5 Hz) except in the 4-column ``biwi_eth.txt``, whose step is
+0.667 s (see :data:`FOUR_COLUMN_STEP_SECONDS`); the frame-id step (10, or 6 in OpenTraj's ETH)
+is read from the file. Positions are linearly interpolated to ``--rate`` (gaps are never bridged) and
+headings come from motion. OpenTraj's velocity columns are not used (they are differences of
+the same positions); they serve as a check of the 0.4 s step.
+
+Ego policy (``--ego``), among the people seen at every step of a window:
+``each`` (default: one window per such person), ``central`` (the one closest on average to the
+centroid of everyone seen at each step) or ``random`` (seeded per window: ``SeedSequence([seed,
+scene, start])``). The ego is node 0 with the robot type; the ``--k`` people nearest to it
+(mean distance over the steps both are seen; default 30, so at most 31 nodes, the paper's SNS
+maximum) follow in order of that distance. Node label ``observed`` is the labeller's reading of
+each person's action toward the ego. Pair label ``same_group`` (``stars.vocab.SAME_GROUP``:
+"no"/"yes") is set for every ordered pair of distinct nodes from OpenTraj's ``groups.txt``;
+it is -1 in the 4-column copy (no group annotation) and on the diagonal.
+
+The two copies hold the same five scenes; ``--copy auto`` (default) takes each scene once,
+from OpenTraj where it has it (for the group labels) and from the 4-column files otherwise.
+The split unit is the scene (one name per scene across both copies, e.g. ``biwi_eth`` and
+``seq_eth`` are both ``eth``), so no scene is in two splits even with ``--copy both``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stars.datasets import realdata
+from stars.errors import UserError
+from stars.record import HUMAN, ROBOT, DatasetInfo, Scenario
+from stars.vocab import ACTIONS, NODE_LABEL_OBSERVED, SAME_GROUP
+
+STEP_SECONDS = 0.4
+"""Time between annotation steps (2.5 Hz), except where :data:`FOUR_COLUMN_STEP_SECONDS` says."""
+
+FOUR_COLUMN_STEP_SECONDS = {"biwi_eth": 0.4 * 10 / 6}
+"""4-column files whose step is not 0.4 s. ``biwi_eth.txt`` (the Social-GAN copy) keeps the
+video's frame ids but samples every 10 frames, where the original ETH annotations are every
+6 frames = 0.4 s (agrimgupta92/sgan issue 84): its step is 10/6 * 0.4 s = 0.667 s (1.5 Hz).
+The same person's positions match OpenTraj's ``seq_eth`` at equal frame ids, and with 0.4 s
+its people would walk at 2.4 m/s instead of 1.5 m/s."""
+
+FOUR_COLUMN_SCENES = {
+    "biwi_eth": "eth", "biwi_hotel": "hotel", "crowds_zara01": "zara01", "crowds_zara02": "zara02",
+    "crowds_zara03": "zara03", "students001": "students001", "students003": "students003",
+    "uni_examples": "uni_examples",
+}
+"""4-column file stem -> scene (the split unit)."""
+OPENTRAJ_SCENES = {"seq_eth": "eth", "seq_hotel": "hotel", "zara01": "zara01", "zara02": "zara02",
+                   "students03": "students003"}
+"""OpenTraj folder -> scene."""
+GROUP_VOCAB = ("no", "yes")
+EGO_POLICIES = ("each", "central", "random")
+COPIES = ("auto", "4col", "opentraj", "both")
+
+CITATION = ("ETH: Pellegrini, Ess, Schindler, van Gool, ICCV 2009; UCY: Lerner, Chrysanthou, "
+            "Lischinski, Computer Graphics Forum 2007; copies: abduallahmohamed/Social-STGCNN "
+            "(datasets/raw/all_data) and crowdbotp/OpenTraj (MIT)")
+
+
+@dataclass
+class SceneTracks:
+    """One recording on its annotation grid: people x frames."""
+
+    scene: str
+    """Scene name (split unit)."""
+    copy: str
+    """``"4col"`` or ``"opentraj"``."""
+    path: Path
+    ids: np.ndarray
+    """``[P]`` person ids as in the file."""
+    xy: np.ndarray
+    """``[P, F, 2]`` positions at the ``F`` distinct annotated frames (0 where unseen)."""
+    valid: np.ndarray
+    """``[P, F]`` bool."""
+    frames: np.ndarray
+    """``[F]`` the distinct annotated frame ids, increasing."""
+    times: np.ndarray
+    """``[F]`` seconds since the first annotated frame."""
+    frame_step: float
+    """Frame ids between annotation steps."""
+    step_seconds: float = STEP_SECONDS
+    """Seconds per annotation step."""
+    velocity: np.ndarray | None = None
+    """``[P, F, 2]`` OpenTraj's recorded velocities (m/s), ``None`` for the 4-column copy."""
+    groups: list[list[int]] | None = None
+    """OpenTraj's groups (person ids), ``None`` for the 4-column copy."""
+    meta: dict = field(default_factory=dict)
+
+    def people_per_frame(self) -> np.ndarray:
+        """``[F]`` number of people annotated at each annotation step."""
+        return self.valid.sum(axis=0)
+
+
+def _grid(path: Path, frames: np.ndarray, ids: np.ndarray, lines: np.ndarray, step_seconds: float):
+    """Place rows on the (person, annotated frame) grid; errors name the file and line.
+
+    The frame-id step between annotations is the most common difference of consecutive
+    annotated frames. OpenTraj's ETH restarts its 6-frame grid at another phase after a gap, so
+    the columns are the distinct annotated frames (not a regular grid) and times are
+    ``(frame - frame0) / step * step_seconds``.
+    """
+    uf, col = np.unique(frames, return_inverse=True)
+    if uf.size < 2:
+        raise UserError(f"{path}: fewer than two frames")
+    d = np.diff(uf)
+    vals, cnt = np.unique(d, return_counts=True)
+    step = float(vals[np.argmax(cnt)])
+    pid, row = np.unique(ids, return_inverse=True)
+    key = row * uf.size + col
+    _, first, cnt = np.unique(key, return_index=True, return_counts=True)
+    if (cnt > 1).any():
+        k = key[first[cnt > 1][0]]
+        dup = np.flatnonzero(key == k)[1]
+        raise UserError(f"{path}:{lines[dup]}: person {ids[dup]:g} appears twice in frame {frames[dup]:g}")
+    times = (uf - uf[0]) / step * step_seconds
+    return pid, row, col, uf, step, times
+
+
+def read_four_column(path: Path, scene: str | None = None) -> SceneTracks:
+    """Read a ``frame ped_id x y`` file."""
+    path = Path(path)
+    table, lines = realdata.read_whitespace_table(path, 4)
+    dt = FOUR_COLUMN_STEP_SECONDS.get(path.stem, STEP_SECONDS)
+    pid, row, col, frames, step, times = _grid(path, table[:, 0], table[:, 1], lines, dt)
+    xy = np.zeros((len(pid), frames.size, 2))
+    valid = np.zeros((len(pid), frames.size), bool)
+    xy[row, col] = table[:, 2:4]
+    valid[row, col] = True
+    name = scene or FOUR_COLUMN_SCENES.get(path.stem, path.stem)
+    return SceneTracks(scene=name, copy="4col", path=path, ids=pid, xy=xy, valid=valid,
+                       frames=frames, times=times, frame_step=step, step_seconds=dt)
+
+
+def read_groups(path: Path, known: np.ndarray) -> list[list[int]]:
+    """``groups.txt``: one group per line (person ids); lines with fewer than two ids say nothing.
+
+    An id absent from ``obsmat.txt`` is an error naming the file and line.
+    """
+    path = Path(path)
+    groups = []
+    known_set = set(int(k) for k in known)
+    for ln, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        parts = line.split()
+        try:
+            ids = [int(float(p)) for p in parts]
+        except ValueError:
+            raise UserError(f"{path}:{ln}: group members must be person ids, got {line.strip()!r}") from None
+        unknown = [i for i in ids if i not in known_set]
+        if unknown:
+            raise UserError(f"{path}:{ln}: person id(s) {unknown} not in {path.parent / 'obsmat.txt'}")
+        if len(ids) >= 2:
+            groups.append(ids)
+    return groups
+
+
+def read_obsmat(path: Path, scene: str | None = None) -> SceneTracks:
+    """Read OpenTraj's ``obsmat.txt`` (and ``groups.txt`` beside it, if present)."""
+    path = Path(path)
+    table, lines = realdata.read_whitespace_table(path, 8)
+    pid, row, col, frames, step, times = _grid(path, table[:, 0], table[:, 1], lines, STEP_SECONDS)
+    xy = np.zeros((len(pid), frames.size, 2))
+    vel = np.zeros((len(pid), frames.size, 2))
+    valid = np.zeros((len(pid), frames.size), bool)
+    xy[row, col] = table[:, [2, 4]]
+    vel[row, col] = table[:, [5, 7]]
+    valid[row, col] = True
+    gp = path.parent / "groups.txt"
+    groups = read_groups(gp, pid) if gp.is_file() else []
+    name = scene or OPENTRAJ_SCENES.get(path.parent.name, path.parent.name)
+    return SceneTracks(scene=name, copy="opentraj", path=path, ids=pid, xy=xy, valid=valid,
+                       frames=frames, times=times, frame_step=step, velocity=vel, groups=groups)
+
+
+def find_recordings(root: Path, copy: str = "auto") -> list[tuple[str, Path]]:
+    """``[(copy, path)]`` of the recordings under ``root`` that ``copy`` selects, sorted."""
+    root = Path(root)
+    if copy not in COPIES:
+        raise UserError(f"--copy: expected one of {list(COPIES)}, got {copy!r}")
+    if root.is_file():
+        return [("opentraj" if root.name == "obsmat.txt" else "4col", root)]
+    if not root.is_dir():
+        raise UserError(f"{root}: not a folder")
+    obsmat = sorted(root.rglob("obsmat.txt"))
+    ot_dirs = {p.parent for p in obsmat}
+    four = sorted(p for p in root.rglob("*.txt")
+                  if p.parent not in ot_dirs and p.name not in ("groups.txt", "H.txt")
+                  and "licen" not in p.name.lower() and "readme" not in p.name.lower())
+    found = [("opentraj", p) for p in obsmat] + [("4col", p) for p in four]
+    if copy == "4col":
+        found = [f for f in found if f[0] == "4col"]
+    elif copy == "opentraj":
+        found = [f for f in found if f[0] == "opentraj"]
+    elif copy == "auto":
+        ot_scenes = {OPENTRAJ_SCENES.get(p.parent.name, p.parent.name) for p in obsmat}
+        found = [f for f in found if f[0] == "opentraj"
+                 or FOUR_COLUMN_SCENES.get(f[1].stem, f[1].stem) not in ot_scenes]
+    if not found:
+        raise UserError(f"{root}: no ETH/UCY recordings found (4-column *.txt files or obsmat.txt)")
+    return sorted(found, key=lambda f: (f[0], str(f[1])))
+
+
+def read_recording(copy: str, path: Path) -> SceneTracks:
+    return read_obsmat(path) if copy == "opentraj" else read_four_column(path)
+
+
+# --------------------------------------------------------------------------- windows
+
+
+@dataclass
+class ResampledScene:
+    scene: SceneTracks
+    tracks: np.ndarray
+    """``[P, K, 3]`` at the output rate."""
+    valid: np.ndarray
+    group_of: np.ndarray
+    """``[P]`` group index of each person, -1 alone or unknown."""
+
+
+def resample_scene(sc: SceneTracks, rate: float) -> ResampledScene:
+    p, f = sc.valid.shape
+    tr = np.zeros((p, f, 3))
+    tr[..., :2] = sc.xy
+    # A missing annotation (gap above one step) is never bridged.
+    out, ok = realdata.resample_timestamps(sc.times, tr, sc.valid, rate, max_gap=1.5 * sc.step_seconds)
+    out[..., 2] = realdata.headings(out[..., :2], ok, rate)
+    gid = np.full(p, -1, dtype=np.int64)
+    if sc.groups:
+        index = {int(i): k for k, i in enumerate(sc.ids)}
+        for g, members in enumerate(sc.groups):
+            for m in members:
+                gid[index[m]] = g
+    return ResampledScene(scene=sc, tracks=out.astype(np.float32), valid=ok, group_of=gid)
+
+
+def _mean_distance(xy: np.ndarray, valid: np.ndarray, ref: np.ndarray, ref_valid: np.ndarray) -> np.ndarray:
+    """``[P]`` mean distance to ``ref [T, 2]`` over the steps both are seen (inf if never)."""
+    d = np.hypot(*(xy - ref[None]).transpose(2, 0, 1))
+    both = valid & ref_valid[None]
+    n = both.sum(axis=1)
+    s = np.where(both, d, 0.0).sum(axis=1)
+    return np.where(n > 0, s / np.maximum(n, 1), np.inf)
+
+
+def egos_of_window(xy: np.ndarray, valid: np.ndarray, policy: str, rng_key: tuple[int, ...]) -> np.ndarray:
+    """Indices of the ego(s) of one window among the people seen at every step."""
+    cand = np.flatnonzero(valid.all(axis=1))
+    if cand.size == 0:
+        return cand
+    if policy == "each":
+        return cand
+    if policy == "random":
+        rng = np.random.default_rng(np.random.SeedSequence(list(rng_key)))
+        return cand[[int(rng.integers(cand.size))]]
+    w = valid[..., None].astype(np.float64)
+    centroid = (xy * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1.0)              # [T, 2]
+    d = _mean_distance(xy[cand], valid[cand], centroid, valid.any(axis=0))
+    return cand[[int(np.argmin(d))]]
+
+
+def info_for(rate: float, window_steps: int, attrs: dict) -> DatasetInfo:
+    return DatasetInfo(
+        name="eth_ucy",
+        agent_types=(ROBOT, HUMAN),
+        node_attr_dim=0,
+        node_label_vocabs={NODE_LABEL_OBSERVED: ACTIONS},
+        pair_label_vocabs={SAME_GROUP: GROUP_VOCAB},
+        rate=rate,
+        window_steps=window_steps,
+        attrs={"source": "ETH/UCY", "citation": CITATION, "robot_index": 0,
+               "robot": "ego pedestrian (see attrs.ego)", **attrs},
+    )
+
+
+def _source(sc: SceneTracks) -> str:
+    return sc.path.name if sc.copy == "4col" else f"{sc.path.parent.name}/{sc.path.name}"
+
+
+def window_of(rs: ResampledScene, start: int, ego: int, w: int, k: int, rate: float,
+              labels: bool, info: DatasetInfo) -> Scenario:
+    """The window at ``start`` with person ``ego`` as node 0 and its ``k`` nearest people."""
+    xy, ok = realdata.cut(rs.tracks, rs.valid, start, w)
+    d = _mean_distance(xy[..., :2], ok, xy[ego, :, :2], ok[ego])
+    d[ego] = np.inf
+    others = np.flatnonzero(np.isfinite(d))
+    others = others[np.argsort(d[others], kind="stable")][:k]
+    nodes = np.concatenate([[ego], others])
+    tracks, valid = xy[nodes], ok[nodes]
+    n = nodes.size
+    tau = np.full(n, info.type_code(HUMAN))
+    tau[0] = info.type_code(ROBOT)
+    obs = realdata.observed_labels(tracks, valid, 0, rate) if labels else np.full(n, -1, np.int64)
+    if rs.scene.groups is None:
+        pair = np.full((n, n), -1, dtype=np.int64)
+    else:
+        g = rs.group_of[nodes]
+        pair = ((g[:, None] == g[None, :]) & (g[:, None] >= 0)).astype(np.int64)
+        np.fill_diagonal(pair, -1)
+    sc = rs.scene
+    return Scenario(
+        tau=tau, tracks=tracks, valid=valid,
+        node_labels={NODE_LABEL_OBSERVED: obs},
+        pair_labels={SAME_GROUP: pair},
+        group=sc.scene, rate=rate, t0=float(start) / rate,
+        meta={"source": _source(sc),
+              "copy": sc.copy, "scene": sc.scene, "start_step": int(start),
+              "ids": [int(sc.ids[i]) for i in nodes], "ego_id": int(sc.ids[ego])},
+    )
+
+
+def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0, ego: str = "each",
+         k: int = 30, seed: int = 0, max_windows: int | None = 5000, copy: str = "auto",
+         labels: bool = True, scenes: list[str] | None = None, progress: bool = False
+         ) -> tuple[DatasetInfo, list[Scenario], dict]:
+    """Read ETH/UCY recordings into windows (see the module docstring for the rules).
+
+    ``max_windows`` caps the windows written: when the policy yields more, a seeded uniform
+    subset (``default_rng(seed)``) is kept, in the original order. ``scenes`` restricts to
+    those scene names. Returns ``(info, scenarios, report)``.
+    """
+    if ego not in EGO_POLICIES:
+        raise UserError(f"--ego: expected one of {list(EGO_POLICIES)}, got {ego!r}")
+    if k < 1:
+        raise UserError(f"--k: must be at least 1, got {k}")
+    w = realdata.steps_of(window, rate, "--window")
+    st = realdata.steps_of(stride, rate, "--stride")
+    recs = find_recordings(root, copy)
+    loaded, seen = [], set()
+    for c, p in recs:
+        sc = read_recording(c, p)
+        seen.add(sc.scene)
+        if scenes is None or sc.scene in scenes:
+            loaded.append(resample_scene(sc, rate))
+    unknown = sorted(set(scenes or ()) - seen)
+    if unknown:
+        raise UserError(f"--scenes: {unknown} not among the scenes found in {root}: {sorted(seen)}")
+    keys = []
+    for si, rs in enumerate(loaded):
+        for start in realdata.window_starts(rs.valid.shape[1], w, st):
+            xy, ok = realdata.cut(rs.tracks, rs.valid, int(start), w)
+            for e in egos_of_window(xy[..., :2], ok, ego, (seed, si, int(start))):
+                if (ok.any(axis=1).sum() >= 2):
+                    keys.append((si, int(start), int(e)))
+    total = len(keys)
+    if max_windows is not None and total > max_windows:
+        keep = np.sort(np.random.default_rng(seed).choice(total, size=max_windows, replace=False))
+        keys = [keys[i] for i in keep]
+    info = info_for(rate, w, {"ego": ego, "k": k, "copy": copy, "stride_s": stride,
+                              "max_windows": max_windows, "seed": seed,
+                              "recordings": [_source(rs.scene) for rs in loaded]})
+    it = keys
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(keys, desc="eth-ucy", unit="window", file=sys.stderr)
+    out = [window_of(loaded[si], start, e, w, k, rate, labels, info).validate(
+        info, where=f"{loaded[si].scene.path} window at {start / rate:.1f} s, ego {loaded[si].scene.ids[e]:g}")
+        for si, start, e in it]
+    report = {"recordings": [(rs.scene.copy, str(rs.scene.path)) for rs in loaded],
+              "candidates": total, "windows": len(out)}
+    return info, out, report
+
+
+def pair_items(scenarios, name: str = SAME_GROUP) -> dict[str, np.ndarray]:
+    """The labelled unordered pairs of a pair label, for a pair probe.
+
+    Args:
+        scenarios: a sequence of :class:`Scenario` (e.g. ``[store[i] for i in range(len(store))]``).
+        name: the pair label.
+
+    Returns:
+        ``{"window": [E], "i": [E], "j": [E], "label": [E]}`` with ``i < j`` and ``label >= 0``
+        (the label is symmetric, so each pair is counted once).
+    """
+    out = {"window": [], "i": [], "j": [], "label": []}
+    for w, s in enumerate(scenarios):
+        lab = s.pair_labels.get(name)
+        if lab is None:
+            continue
+        i, j = np.nonzero(np.triu(lab >= 0, 1))
+        out["window"].append(np.full(i.size, w, np.int64))
+        out["i"].append(i)
+        out["j"].append(j)
+        out["label"].append(lab[i, j])
+    return {k: np.concatenate(v).astype(np.int64) if v else np.zeros(0, np.int64) for k, v in out.items()}
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0)
+    parser.add_argument("--ego", choices=EGO_POLICIES, default="each",
+                        help="who takes the robot slot: each person seen throughout the window in "
+                             "turn (default), the most central, or a seeded random one per window")
+    parser.add_argument("--k", type=int, default=30,
+                        help="keep the K people nearest to the ego (default 30: at most 31 nodes)")
+    parser.add_argument("--max-windows", type=int, default=5000,
+                        help="keep at most this many windows, a seeded uniform subset (default 5000; 0 = all)")
+    parser.add_argument("--copy", choices=COPIES, default="auto",
+                        help="which copy of the overlapping scenes: auto (OpenTraj where it has the "
+                             "scene, else the 4-column file), 4col, opentraj, or both")
+    parser.add_argument("--scenes", type=str, default=None,
+                        help="comma-separated scene names (e.g. eth,zara01; default: all)")
+
+
+def run(args) -> int:
+    scenes = [s.strip() for s in args.scenes.split(",")] if args.scenes else None
+    info, scenarios, report = load(
+        args.dir, rate=args.rate, window=args.window, stride=args.stride, ego=args.ego, k=args.k,
+        seed=args.seed, max_windows=args.max_windows or None, copy=args.copy,
+        labels=not args.no_labels, scenes=scenes, progress=True)
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split)
+    counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
+    for c, p in report["recordings"]:
+        print(f"read {c} {p}")
+    print(f"wrote {len(scenarios)} of {report['candidates']} candidate windows "
+          f"({info.window_steps} steps at {info.rate:g} Hz, ego={args.ego}, k={args.k}) to {args.out} "
+          f"(splits by scene: {counts})")
+    return 0
+
+
+# --------------------------------------------------------------------------- facts table
+
+
+def summary(root: Path, copy: str = "both") -> list[dict]:
+    """Per recording: frame step, seconds per step, people, most people in one frame, groups,
+    median walking pace (m/s, over one-step displacements) and, for OpenTraj, the median ratio
+    of the recorded speed to that displacement pace (1 when the step is right)."""
+    rows = []
+    for c, p in find_recordings(root, copy):
+        sc = read_recording(c, p)
+        one = sc.valid[:, 1:] & sc.valid[:, :-1] & (np.diff(sc.frames) == sc.frame_step)[None]
+        disp = np.linalg.norm((sc.xy[:, 1:] - sc.xy[:, :-1])[one], axis=1) / sc.step_seconds
+        ratio = float("nan")
+        if sc.velocity is not None:
+            rec = np.linalg.norm(sc.velocity[:, :-1][one], axis=1)
+            m = disp > 0.2
+            ratio = float(np.median(rec[m] / disp[m]))
+        rows.append({"copy": c, "recording": _source(sc), "scene": sc.scene, "frame_step": sc.frame_step,
+                     "step_s": sc.step_seconds, "people": int(sc.ids.size),
+                     "max_per_frame": int(sc.people_per_frame().max()),
+                     "duration_s": float(sc.times[-1]),
+                     "groups": len(sc.groups) if sc.groups is not None else -1,
+                     "pace_m_s": float(np.median(disp)), "velocity_ratio": ratio})
+    return rows
+
+
+def format_summary(rows: list[dict]) -> str:
+    lines = ["| copy | recording | scene | frame step | s/step | people | max/frame | duration (s) | groups "
+             "| median pace (m/s) | recorded v / pace |", "|" + "---|" * 11]
+    for r in rows:
+        g = r["groups"] if r["groups"] >= 0 else "-"
+        v = f"{r['velocity_ratio']:.3f}" if np.isfinite(r["velocity_ratio"]) else "-"
+        lines.append(f"| {r['copy']} | {r['recording']} | {r['scene']} | {r['frame_step']:g} | {r['step_s']:.3f} "
+                     f"| {r['people']} | {r['max_per_frame']} | {r['duration_s']:.0f} | {g} | {r['pace_m_s']:.2f} | {v} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the facts table of the recordings under a folder."""
+    p = argparse.ArgumentParser(prog="python -m stars.datasets.eth_ucy",
+                                description="frame steps, people per frame and walking pace of ETH/UCY recordings")
+    p.add_argument("dir", type=Path, nargs="?", default=None,
+                   help="folder of the recordings (default: the shared data's real/)")
+    a = p.parse_args(argv)
+    root = a.dir or realdata.real_dir()
+    if root is None:
+        print("error: " + realdata.missing_data_message(), file=sys.stderr)
+        return 2
+    try:
+        print(format_summary(summary(root)))
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

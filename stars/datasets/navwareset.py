@@ -1,0 +1,520 @@
+"""NavWareSet importer: a real robot among people, each scene labelled by behaviour and scenario.
+
+Source: Brayan et al., "NavWareSet: A Dataset of Socially Compliant and Non-Compliant Robot
+Navigation" (IJRR 2025), tracks from the public repository ``anr-navware/NavWareSet-Quant``.
+
+Input folder layout (``DIR`` is the folder holding ``scene_labels.csv``; tracks are found
+under it recursively as ``track_scene<S>_<colK|all>_from_<t0>_to_<t1>.csv``):
+
+- Format 1 (one participant per file): ``timestamp,x,y,column,robot_x,robot_y,robot_yaw_rad``;
+  ``column`` is the participant id (1..5). Several participants may share a file (rows with
+  the same timestamp), which the reader handles.
+- Format 2 (``all``): ``timestamp,robot_x,robot_y,robot_yaw_rad,x1,y1,...,x5,y5``; an empty
+  cell is a participant not seen at that time.
+
+Timestamps are integer nanoseconds, positions metres, yaw radians. Each file is one trial
+(a "track"). Per window: node 0 is the robot (pose as recorded, yaw interpolated along the
+shortest arc), nodes 1.. are the participants by id, headings from motion. Graph labels
+``behaviour`` (compliant=0, non_compliant=1: the positive class is the non-compliant robot),
+``scenario`` (5 classes) and ``robot_model`` (hsr, jackal) come from ``scene_labels.csv``;
+node label ``observed`` from the observed-action labeller toward the robot. Splits are
+assigned by scene.
+
+Duplicates: a participant recorded both in a Format-1 file and in an ``all`` file of the same
+scene and overlapping time span (at least half of the Format-1 span) is kept once, from the
+``all`` file (it also holds the other participants); two files of the same scene, format and
+participants whose spans overlap by half or more are the same trial and the later path is
+dropped. The shipped data has none of either; the rule is there for other copies.
+
+``python -m stars.datasets.navwareset STORE.h5 [--published CSV]`` prints the published-metric
+comparison for a store written by this importer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stars.datasets import realdata
+from stars.errors import UserError
+from stars.record import HUMAN, ROBOT, DatasetInfo, Scenario
+from stars.vocab import ACTIONS, NODE_LABEL_OBSERVED
+
+SCENARIOS: tuple[str, ...] = (
+    "frontal_approach", "pedestrian_obstruction", "blind_corner",
+    "perpendicular_crossing", "circular_crossing",
+)
+"""Graph label ``scenario``: the dataset's five scenarios."""
+BEHAVIOURS: tuple[str, ...] = ("compliant", "non_compliant")
+"""Graph label ``behaviour``: the positive class (index 1) is the non-compliant robot."""
+ROBOTS: tuple[str, ...] = ("hsr", "jackal")
+"""Graph label ``robot_model``."""
+
+FORMAT1 = ("timestamp", "x", "y", "column", "robot_x", "robot_y", "robot_yaw_rad")
+FORMAT2 = ("timestamp", "robot_x", "robot_y", "robot_yaw_rad")
+LABEL_COLUMNS = ("scene", "scenario", "robot", "behaviour")
+NAME = re.compile(r"track_scene(\d+)_(col(\d+)|all)_from_(\d+)_to_(\d+)\.csv$")
+
+CLEARANCE = 0.4
+"""Combined robot and human radii (m) the published metrics subtract from centre distances."""
+PSC_THRESHOLD = 0.5
+"""Personal-space threshold (m) on that clearance."""
+
+CITATION = ("Brayan, Deng, Alves Neto, Okunevich, Krajnik, Bremond, Yan: NavWareSet: A Dataset of "
+            "Socially Compliant and Non-Compliant Robot Navigation, IJRR 2025; "
+            "github.com/anr-navware/NavWareSet-Quant")
+
+
+@dataclass
+class Track:
+    """One NavWareSet file: the robot and its participants at the recorded timestamps."""
+
+    path: Path
+    scene: int
+    kind: str
+    """``"col"`` (Format 1) or ``"all"`` (Format 2)."""
+    t_ns: np.ndarray
+    """``[S]`` int64 timestamps (ns), increasing."""
+    robot: np.ndarray
+    """``[S, 3]`` robot x, y, yaw."""
+    people: np.ndarray
+    """``[P, S, 2]`` participant positions (0 where unseen)."""
+    seen: np.ndarray
+    """``[P, S]`` bool."""
+    participants: list[int] = field(default_factory=list)
+    """Participant ids (1..5) of the rows of ``people``."""
+
+    @property
+    def span(self) -> tuple[int, int]:
+        return int(self.t_ns[0]), int(self.t_ns[-1])
+
+
+def read_scene_labels(path: Path) -> dict[int, tuple[int, int, int]]:
+    """``scene_labels.csv`` -> ``{scene: (scenario, robot_model, behaviour)}`` class indices."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: label table not found (expected scene_labels.csv in the input folder)")
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    header = [h.strip() for h in rows[0]] if rows else []
+    missing = [c for c in LABEL_COLUMNS if c not in header]
+    if missing:
+        raise UserError(f"{path}:1: missing column(s) {missing} (header has {header})")
+    col = {c: header.index(c) for c in LABEL_COLUMNS}
+    out = {}
+    for ln, r in enumerate(rows[1:], start=2):
+        if not any(x.strip() for x in r):
+            continue
+        try:
+            scene = int(r[col["scene"]])
+        except (ValueError, IndexError):
+            raise UserError(f"{path}:{ln}: column 'scene': not an integer") from None
+        vals = []
+        for name, vocab in (("scenario", SCENARIOS), ("robot", ROBOTS), ("behaviour", BEHAVIOURS)):
+            v = r[col[name]].strip() if col[name] < len(r) else ""
+            if v not in vocab:
+                raise UserError(f"{path}:{ln}: column {name!r}: unknown value {v!r} (one of {list(vocab)})")
+            vals.append(vocab.index(v))
+        out[scene] = tuple(vals)
+    return out
+
+
+def read_track(path: Path) -> Track:
+    """Read one track file of either format (the header decides which)."""
+    path = Path(path)
+    m = NAME.search(path.name)
+    try:
+        with open(path, encoding="utf-8") as f:
+            header = [h.strip() for h in f.readline().strip().split(",")]
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: cannot read ({e})") from None
+    if "column" in header or "x" in header:
+        cols, lines = realdata.read_csv_columns(path, FORMAT1[1:3] + FORMAT1[4:], integer=("timestamp", "column"))
+        ts, pid = cols["timestamp"], cols["column"]
+        times, first, inv = np.unique(ts, return_index=True, return_inverse=True)
+        robot = np.stack([cols["robot_x"][first], cols["robot_y"][first], cols["robot_yaw_rad"][first]], 1)
+        ids, pinv = np.unique(pid, return_inverse=True)
+        if (ids < 1).any():
+            bad = np.flatnonzero(pid < 1)[0]
+            raise UserError(f"{path}:{lines[bad]}: column 'column': participant id {pid[bad]} < 1")
+        # Each participant's rows must go forward in time (the file order is the record).
+        order = np.lexsort((np.arange(len(ts)), pinv))
+        same = pinv[order][1:] == pinv[order][:-1]
+        back = np.flatnonzero(same & (np.diff(ts[order]) <= 0))
+        if back.size:
+            r = order[back[0] + 1]
+            raise UserError(f"{path}:{lines[r]}: timestamp {ts[r]} of participant {pid[r]} does not "
+                            f"increase (previous {ts[order[back[0]]]})")
+        people = np.zeros((len(ids), len(times), 2))
+        seen = np.zeros((len(ids), len(times)), dtype=bool)
+        people[pinv, inv] = np.stack([cols["x"], cols["y"]], 1)
+        seen[pinv, inv] = np.isfinite(cols["x"]) & np.isfinite(cols["y"])
+        participants = [int(i) for i in ids]
+        kind = "col"
+        t_ns = times
+        order_lines = lines[first]
+    else:
+        cols, lines = realdata.read_csv_columns(path, FORMAT2[1:], integer=("timestamp",),
+                                                optional_prefixes=("x", "y"))
+        nums = sorted(int(c[1:]) for c in cols if re.fullmatch(r"x\d+", c))
+        missing = [f"y{k}" for k in nums if f"y{k}" not in cols]
+        if not nums or missing:
+            raise UserError(f"{path}:1: missing column(s) {missing or ['x1', 'y1']} (Format 2 needs x<k>,y<k> pairs)")
+        t_ns = cols["timestamp"]
+        robot = np.stack([cols["robot_x"], cols["robot_y"], cols["robot_yaw_rad"]], 1)
+        people = np.stack([np.stack([cols[f"x{k}"], cols[f"y{k}"]], 1) for k in nums], 0)
+        seen = np.isfinite(people).all(axis=2)
+        people = np.where(seen[..., None], people, 0.0)
+        participants = nums
+        kind = "all"
+        order_lines = lines
+    if len(t_ns) < 2:
+        raise UserError(f"{path}: fewer than two timestamps")
+    back = np.flatnonzero(np.diff(t_ns) <= 0)
+    if back.size:
+        raise UserError(f"{path}:{order_lines[back[0] + 1]}: timestamp {t_ns[back[0] + 1]} does not "
+                        f"increase (previous {t_ns[back[0]]})")
+    bad = np.flatnonzero(~np.isfinite(robot).all(axis=1))
+    if bad.size:
+        raise UserError(f"{path}:{order_lines[bad[0]]}: robot pose is not a finite number")
+    scene = int(m.group(1)) if m else -1
+    return Track(path=path, scene=scene, kind=kind, t_ns=np.asarray(t_ns, np.int64), robot=robot,
+                 people=people, seen=seen, participants=participants)
+
+
+def find_tracks(root: Path) -> list[Path]:
+    """All track files under ``root``, sorted by path."""
+    return sorted(p for p in Path(root).rglob("track_scene*_*.csv") if NAME.search(p.name))
+
+
+def _overlap(a: Track, b: Track) -> float:
+    """Fraction of ``a``'s time span that ``b`` also covers."""
+    (a0, a1), (b0, b1) = a.span, b.span
+    return max(0, min(a1, b1) - max(a0, b0)) / max(1, a1 - a0)
+
+
+def deduplicate(tracks: list[Track]) -> tuple[list[Track], list[tuple[Path, str]]]:
+    """Drop tracks recorded twice (see the module docstring); returns ``(kept, dropped)``."""
+    dropped: list[tuple[Path, str]] = []
+    kept: list[Track] = []
+    by_scene: dict[int, list[Track]] = {}
+    for t in tracks:
+        by_scene.setdefault(t.scene, []).append(t)
+    for scene in sorted(by_scene):
+        group = sorted(by_scene[scene], key=lambda t: (t.kind != "all", str(t.path)))
+        keep: list[Track] = []
+        for t in group:
+            dup = None
+            for k in keep:
+                if _overlap(t, k) < 0.5:
+                    continue
+                if k.kind == "all" and t.kind == "col" and set(t.participants) <= set(k.participants):
+                    dup = f"participant(s) {t.participants} already in {k.path.name}"
+                elif k.kind == t.kind and k.participants == t.participants:
+                    dup = f"same trial as {k.path.name}"
+                if dup:
+                    break
+            if dup:
+                dropped.append((t.path, dup))
+            else:
+                keep.append(t)
+        kept.extend(keep)
+    kept.sort(key=lambda t: str(t.path))
+    return kept, dropped
+
+
+def track_arrays(track: Track, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """The track resampled to ``rate``: ``tracks [1+P, K, 3]`` (robot first) and ``valid [1+P, K]``."""
+    t = (track.t_ns - track.t_ns[0]) * 1e-9
+    p, s = track.seen.shape
+    vals = np.zeros((1 + p, s, 3))
+    vals[0] = track.robot
+    vals[1:, :, :2] = track.people
+    seen = np.concatenate([np.ones((1, s), bool), track.seen], 0)
+    out, ok = realdata.resample_timestamps(t, vals, seen, rate, angle_channels=(2,))
+    out[1:, :, 2] = realdata.headings(out[1:, :, :2], ok[1:], rate)
+    return out.astype(np.float32), ok
+
+
+def info_for(rate: float, window_steps: int) -> DatasetInfo:
+    return DatasetInfo(
+        name="navwareset",
+        agent_types=(ROBOT, HUMAN),
+        node_attr_dim=0,
+        node_label_vocabs={NODE_LABEL_OBSERVED: ACTIONS},
+        graph_label_vocabs={"behaviour": BEHAVIOURS, "scenario": SCENARIOS, "robot_model": ROBOTS},
+        rate=rate,
+        window_steps=window_steps,
+        attrs={"source": "NavWareSet (anr-navware/NavWareSet-Quant selected_tracks)",
+               "citation": CITATION, "licence": "MIT (sister repository); cite the paper",
+               "robot_index": 0, "people_headings": "from motion"},
+    )
+
+
+def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0,
+         labels: bool = True, scenes: list[int] | None = None, progress: bool = False
+         ) -> tuple[DatasetInfo, list[Scenario], dict]:
+    """Read a NavWareSet folder into windows.
+
+    Args:
+        root: folder with ``scene_labels.csv`` and the track files (any depth below).
+        rate, window, stride: output rate (Hz), window and stride (s).
+        labels: run the observed-action labeller.
+        scenes: only these scene numbers (``None``: all).
+
+    Returns:
+        ``(info, scenarios, report)``; ``report`` counts files, formats and dropped duplicates.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise UserError(f"{root}: not a folder")
+    table = read_scene_labels(root / "scene_labels.csv")
+    paths = find_tracks(root)
+    if not paths:
+        raise UserError(f"{root}: no track_scene<S>_<colK|all>_from_<t0>_to_<t1>.csv files found")
+    tracks = []
+    for p in paths:
+        m = NAME.search(p.name)
+        scene = int(m.group(1))
+        if scenes is not None and scene not in scenes:
+            continue
+        if scene not in table:
+            raise UserError(f"{p}:1: scene {scene} is not in {root / 'scene_labels.csv'}")
+        tracks.append(read_track(p))
+    if scenes is not None:
+        found = {int(NAME.search(p.name).group(1)) for p in paths}
+        unknown = sorted(set(scenes) - found)
+        if unknown:
+            raise UserError(f"--scenes: no track files for scene(s) {unknown} in {root}")
+    kept, dropped = deduplicate(tracks)
+    w = realdata.steps_of(window, rate, "--window")
+    st = realdata.steps_of(stride, rate, "--stride")
+    info = info_for(rate, w)
+    out: list[Scenario] = []
+    it = kept
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(kept, desc="navwareset", unit="track", file=sys.stderr)
+    for tr in it:
+        arr, ok = track_arrays(tr, rate)
+        scenario, robot, behaviour = table[tr.scene]
+        n, k = ok.shape
+        tau = np.array([info.type_code(ROBOT)] + [info.type_code(HUMAN)] * (n - 1))
+        rel = str(tr.path.relative_to(root))
+        for start in realdata.window_starts(k, w, st):
+            x, v = realdata.cut(arr, ok, int(start), w)
+            if not (v.sum(axis=0) >= 2).any():
+                continue
+            obs = (realdata.observed_labels(x, v, 0, rate) if labels
+                   else np.full(n, -1, dtype=np.int64))
+            out.append(Scenario(
+                tau=tau, tracks=x, valid=v,
+                node_labels={NODE_LABEL_OBSERVED: obs},
+                graph_labels={"behaviour": behaviour, "scenario": scenario, "robot_model": robot},
+                group=f"scene{tr.scene:02d}", rate=rate, t0=float(start) / rate,
+                meta={"source": rel, "scene": tr.scene, "format": 1 if tr.kind == "col" else 2,
+                      "participants": tr.participants, "start_step": int(start),
+                      "track_steps": int(k), "track_start_ns": int(tr.t_ns[0])},
+            ).validate(info, where=f"{tr.path} window at {start / rate:.1f} s"))
+    report = {"files": len(tracks), "format1": sum(t.kind == "col" for t in tracks),
+              "format2": sum(t.kind == "all" for t in tracks),
+              "dropped": [(str(p), why) for p, why in dropped], "windows": len(out)}
+    return info, out, report
+
+
+# --------------------------------------------------------------------------- published metrics
+
+METRICS = ("Vavg", "PLavg", "PSC", "DHmin")
+PUBLISHED_COLUMNS = {"Vavg": "Vavg[1]", "PLavg": "PLavg (avg) [1]", "PSC": "PSC [2]",
+                     "DHmin": "DHmin avg [3]"}
+
+
+def stitch(scenarios) -> dict[str, tuple[np.ndarray, np.ndarray, tuple[int, int, int], float]]:
+    """Rebuild every source track from its windows: ``{source: (tracks, valid, labels, rate)}``.
+
+    Windows of one track sample the same grid, so overlapping windows agree and their union is
+    the whole resampled track.
+    """
+    out: dict = {}
+    for s in scenarios:
+        src = s.meta["source"]
+        if src not in out:
+            k = int(s.meta["track_steps"])
+            lab = (s.graph_labels["scenario"], s.graph_labels["robot_model"], s.graph_labels["behaviour"])
+            out[src] = (np.zeros((s.num_agents, k, 3), np.float32), np.zeros((s.num_agents, k), bool), lab, s.rate)
+        tr, ok, _, _ = out[src]
+        a = int(s.meta["start_step"])
+        b = min(a + s.num_steps, tr.shape[1])
+        sl = s.valid[:, : b - a]
+        tr[:, a:b][sl] = s.tracks[:, : b - a][sl]
+        ok[:, a:b] |= sl
+    return out
+
+
+def track_metrics(tracks: np.ndarray, valid: np.ndarray, rate: float) -> dict[str, float]:
+    """The published per-track quantities, by the authors' rules (NavWareSet-Quant notebook):
+
+    path length (sum of robot step lengths), duration (first to last robot sample), PSC (% of
+    steps with a person whose clearance ``max(0, d - 0.4)`` is under 0.5 m) and the track's
+    minimum clearance to a person.
+    """
+    r = tracks[0, :, :2].astype(np.float64)
+    rv = valid[0]
+    both = rv[1:] & rv[:-1]
+    path = float(np.hypot(*(r[1:] - r[:-1]).T)[both].sum())
+    idx = np.flatnonzero(rv)
+    duration = (idx[-1] - idx[0]) / rate if idx.size else 0.0
+    d = np.hypot(*(tracks[1:, :, :2] - r[None]).transpose(2, 0, 1))       # [P, T]
+    d = np.where(valid[1:] & rv[None], d, np.inf).min(axis=0)            # [T]
+    seen = np.isfinite(d)
+    clear = np.maximum(d[seen] - CLEARANCE, 0.0)
+    psc = float((clear < PSC_THRESHOLD).mean() * 100.0) if clear.size else 0.0
+    dmin = float(clear.min()) if clear.size else np.nan
+    return {"path": path, "duration": duration, "psc": psc, "dmin": dmin}
+
+
+def group_metrics(scenarios) -> dict[tuple[int, int, int], dict[str, float]]:
+    """Per (scenario, robot_model, behaviour): Vavg (total path / total duration), PLavg (mean
+    path length per track), PSC (mean over tracks, %), DHmin (mean over tracks of the minimum
+    clearance) and the number of tracks."""
+    per: dict[tuple[int, int, int], list[dict]] = {}
+    for tr, ok, lab, rate in stitch(scenarios).values():
+        per.setdefault(lab, []).append(track_metrics(tr, ok, rate))
+    out = {}
+    for lab, ms in per.items():
+        dist = sum(m["path"] for m in ms)
+        dur = sum(m["duration"] for m in ms)
+        out[lab] = {"Vavg": dist / dur if dur > 0 else 0.0,
+                    "PLavg": float(np.mean([m["path"] for m in ms])),
+                    "PSC": float(np.mean([m["psc"] for m in ms])),
+                    "DHmin": float(np.nanmean([m["dmin"] for m in ms])),
+                    "tracks": len(ms)}
+    return out
+
+
+def read_published(path: Path) -> dict[tuple[int, int, int], dict[str, float]]:
+    """``NavWareSet_Quantitative_Analysis_Results.csv`` keyed like :func:`group_metrics`."""
+    path = Path(path)
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    out = {}
+    for ln, r in enumerate(rows, start=2):
+        try:
+            sc = SCENARIOS.index(r["Scenario"].strip().lower().replace(" ", "_"))
+            rb = ROBOTS.index(r["Robot"].strip().lower())
+            bh = BEHAVIOURS.index(r["Robot Behavior"].strip().lower().replace("-", "_"))
+            out[(sc, rb, bh)] = {k: float(r[c]) for k, c in PUBLISHED_COLUMNS.items()}
+        except (KeyError, ValueError) as e:
+            raise UserError(f"{path}:{ln}: cannot read published metrics ({e})") from None
+    return out
+
+
+def compare(scenarios, published: Path) -> list[dict]:
+    """One row per published group: ours, theirs and the relative error of every metric."""
+    ours = group_metrics(scenarios)
+    rows = []
+    for key, ref in sorted(read_published(published).items()):
+        row = {"scenario": SCENARIOS[key[0]], "robot": ROBOTS[key[1]], "behaviour": BEHAVIOURS[key[2]]}
+        mine = ours.get(key)
+        row["tracks"] = mine["tracks"] if mine else 0
+        for m in METRICS:
+            row[m] = mine[m] if mine else float("nan")
+            row[m + "_published"] = ref[m]
+            row[m + "_rel_err"] = (row[m] - ref[m]) / ref[m] if ref[m] else float("nan")
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    """The comparison as a Markdown table (ours / published, relative error in %)."""
+    head = "| scenario | robot | behaviour | tracks | " + " | ".join(
+        f"{m} ours / published (err)" for m in METRICS) + " |"
+    lines = [head, "|" + "---|" * (4 + len(METRICS))]
+    for r in rows:
+        cells = [f"{r[m]:.3f} / {r[m + '_published']:.3f} ({100 * r[m + '_rel_err']:+.1f}%)" for m in METRICS]
+        lines.append(f"| {r['scenario']} | {r['robot']} | {r['behaviour']} | {r['tracks']} | " + " | ".join(cells) + " |")
+    worst = max((abs(r[m + "_rel_err"]) for r in rows for m in METRICS), default=float("nan"))
+    lines.append("")
+    lines.append(f"largest relative error: {100 * worst:.1f}%")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0)
+    parser.add_argument("--scenes", type=str, default=None,
+                        help="comma-separated scene numbers to import (default: all)")
+    parser.add_argument("--stratify", choices=("scenario-behaviour", "none"), default="scenario-behaviour",
+                        help="split the scenes of each (scenario, behaviour) pair separately, so "
+                             "every split holds every scenario and both behaviours (default), or "
+                             "split all scenes at once")
+    parser.add_argument("--check", action="store_true",
+                        help="also compare the robot metrics with the published table "
+                             "(NavWareSet_Quantitative_Analysis_Results.csv in DIR)")
+
+
+def _parse_scenes(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"--scenes: expected comma-separated integers, got {text!r}") from None
+
+
+def run(args) -> int:
+    info, scenarios, report = load(args.dir, rate=args.rate, window=args.window, stride=args.stride,
+                                   labels=not args.no_labels, scenes=_parse_scenes(args.scenes),
+                                   progress=True)
+    strata = None
+    if args.stratify == "scenario-behaviour":
+        strata = [(s.graph_labels["scenario"], s.graph_labels["behaviour"]) for s in scenarios]
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, strata=strata)
+    counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
+    print(f"read {report['files']} files ({report['format1']} per participant, {report['format2']} 'all'); "
+          f"dropped {len(report['dropped'])} duplicates")
+    for p, why in report["dropped"]:
+        print(f"  dropped {p}: {why}")
+    scenes = {sp: len({s.group for s, x in zip(scenarios, splits, strict=True) if x == sp})
+              for sp in ("train", "val", "test")}
+    print(f"wrote {len(scenarios)} windows ({info.window_steps} steps at {info.rate:g} Hz) to {args.out} "
+          f"(splits by scene, stratify={args.stratify}: windows {counts}, scenes {scenes})")
+    if args.check:
+        published = Path(args.dir) / "NavWareSet_Quantitative_Analysis_Results.csv"
+        if not published.is_file():
+            raise UserError(f"{published}: not found (needed by --check)")
+        print(format_table(compare(scenarios, published)))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the published-metric comparison for an existing store."""
+    p = argparse.ArgumentParser(prog="python -m stars.datasets.navwareset",
+                                description="compare a NavWareSet store's robot metrics with the published table")
+    p.add_argument("store", type=Path)
+    p.add_argument("--published", type=Path, default=None,
+                   help="NavWareSet_Quantitative_Analysis_Results.csv (default: the shared data copy)")
+    a = p.parse_args(argv)
+    published = a.published or realdata.real_dir("navwareset", "NavWareSet_Quantitative_Analysis_Results.csv")
+    if published is None:
+        print("error: " + realdata.missing_data_message("navwareset"), file=sys.stderr)
+        return 2
+    from stars.store import Store
+
+    with Store(a.store) as st:
+        scenarios = [st[i] for i in range(len(st))]
+    print(format_table(compare(scenarios, published)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
