@@ -21,13 +21,13 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from stars.errors import UserError
+from stars.io import atomic_path
 
 
 @dataclass
@@ -160,24 +160,16 @@ def write_latents(path, lat: Latents, attrs: dict) -> Path:
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            for k in ("mu", "window", "node", "tau"):
-                f.create_dataset(k, data=getattr(lat, k), compression="gzip")
-            if lat.pairs is not None:
-                g = f.create_group("pairs")
-                for k in ("embedding", "window", "i", "j"):
-                    g.create_dataset(k, data=getattr(lat.pairs, k), compression="gzip")
-            f.attrs["dataset"] = lat.dataset
-            for k, v in attrs.items():
-                f.attrs[k] = v
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        for k in ("mu", "window", "node", "tau"):
+            f.create_dataset(k, data=getattr(lat, k), compression="gzip")
+        if lat.pairs is not None:
+            g = f.create_group("pairs")
+            for k in ("embedding", "window", "i", "j"):
+                g.create_dataset(k, data=getattr(lat.pairs, k), compression="gzip")
+        f.attrs["dataset"] = lat.dataset
+        for k, v in attrs.items():
+            f.attrs[k] = v
     return path
 
 
