@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.experiment import Results
+from stars.io import current_umask
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
 
@@ -212,6 +213,7 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
         if out.exists():
             old = out.with_name(f".{out.name}.old-{os.getpid()}")
             os.replace(out, old)
+        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes it 0700
         os.replace(tmp, out)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
