@@ -209,10 +209,15 @@ class AEConfig:
     hidden: int = 256
     """Hidden width of the encoder and decoder MLPs."""
     lr: float = 1e-3
+    """AdamW learning rate."""
     weight_decay: float = 1e-4
+    """AdamW weight decay."""
     batch_size: int = 256
+    """Minibatch size."""
     max_epochs: int = 100
+    """Upper bound on pretraining epochs."""
     patience: int = 20
+    """Early-stopping patience on the validation reconstruction loss."""
 
 
 class AutoEncoder(nn.Module):
