@@ -4,12 +4,18 @@ For each configuration and size (N agents x T steps) it measures, for our model 
 reference:
 
 - training throughput (graphs/s: forward + backward + AdamW step on batches of B graphs),
-- peak memory during training (CUDA: ``max_memory_allocated``; CPU: growth of the process's peak
-  RSS, each case in a fresh subprocess so peaks do not mix), and the bytes autograd saves for
+- peak memory during training (CUDA: ``max_memory_allocated``; CPU: peak RSS above the resident
+  size at the start, the kernel's high-water mark reset first, each case in a fresh subprocess
+  so peaks do not mix), and the bytes autograd saves for
   backward in one training forward (exact on any device),
 - inference time per window (eval, batches of B),
 
 and checks that both give the same ``mu`` (same weights, batches where every pair is valid).
+"Ours" runs as its configuration says: the paper presets recompute the edge Transformer's layers
+in backward (``edge_checkpoint``; identical outputs and gradients, tests/test_model_layers.py);
+``--stored`` also times ours with every activation stored, so the two savings (packing and
+recomputation) can be told apart. With recomputation the "saved for backward" figure counts the
+layers' inputs only; the transient peak of recomputing one layer shows in the peak figure.
 Timed batches are realistic: N varies from N/4 to N within a batch (padded to N), half the
 humans are seen over only part of the window (entering / leaving) and 5% of steps are unobserved.
 
@@ -27,6 +33,8 @@ from __future__ import annotations
 
 import argparse
 import copy
+import ctypes
+import gc
 import json
 import resource
 import subprocess
@@ -75,8 +83,15 @@ class PygHoCore(nn.Module):
         return h, attention
 
 
+def without_checkpointing(model: StarsVAE) -> StarsVAE:
+    """Ours with every edge-Transformer activation stored (``edge_checkpoint`` off)."""
+    for enc in model.edge_encoders.values():
+        enc.checkpoint = False
+    return model
+
+
 def reference_of(model: StarsVAE) -> StarsVAE:
-    ref = copy.deepcopy(model)
+    ref = without_checkpointing(copy.deepcopy(model))
     ref.packed = False
     for enc in ref.edge_encoders.values():
         enc.buckets = 1  # one pass over the full padded token axis
@@ -146,9 +161,9 @@ def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss0 = rss_reset()
     saved = saved_bytes(model, cfg, batch, gen, amp)
-    step()  # warm-up (counted in the CPU peak: RSS peaks cannot be reset)
+    step()  # warm-up
     sync()
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
@@ -158,7 +173,9 @@ def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
     sync()
     train_s = time.perf_counter() - t0
     peak = (torch.cuda.max_memory_allocated() if device.type == "cuda"
-            else (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) * 1024)
+            else rss_peak() - rss0)
+    # after the RSS peak is read: the profiler's own event buffers must not count
+    alloc = allocated_peak(step) if device.type == "cpu" else int(peak)
     model.eval()
     with torch.no_grad(), amp:
         model(batch)
@@ -169,7 +186,63 @@ def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
         sync()
         infer_s = time.perf_counter() - t0
     return {"graphs_per_s": bsz * batches / train_s, "peak_bytes": int(peak), "saved_bytes": saved,
+            "alloc_peak_bytes": alloc,
             "infer_ms_per_window": 1e3 * infer_s / (bsz * batches), "mu": mu.float().cpu()}
+
+
+def _proc_status(field: str) -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def rss_reset() -> int:
+    """Start a CPU peak-memory measurement; returns the resident bytes it counts from.
+
+    Setup (building batches, models) may have peaked higher than training will, and the
+    process's peak RSS only grows, so: free what can be freed, hand glibc's free pages back to
+    the OS (``malloc_trim``), and reset the kernel's high-water mark (``/proc/self/clear_refs``,
+    Linux). Where that is not possible the lifetime peak is used, which can only undercount.
+    """
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return _proc_status("VmRSS")
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def allocated_peak(step) -> int | None:
+    """Peak of the bytes torch holds allocated during one training step, above its start (the
+    CPU counterpart of CUDA's ``max_memory_allocated``), from the profiler's memory events."""
+    from torch.profiler import ProfilerActivity, profile
+
+    try:
+        with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+            step()
+        events = sorted((e.start_ns(), e.nbytes()) for e in prof.profiler.kineto_results.events()
+                        if e.name() == "[memory]")
+    except (AttributeError, RuntimeError):  # a private profiler API: absent in some versions
+        return None
+    cur = peak = 0
+    for _, nbytes in events:
+        cur += nbytes
+        peak = max(peak, cur)
+    return int(peak)
+
+
+def rss_peak() -> int:
+    """Peak resident bytes since :func:`rss_reset`."""
+    hwm = _proc_status("VmHWM")
+    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
 def saved_bytes(model, cfg, batch, gen, amp) -> int:
@@ -203,6 +276,8 @@ def worker(args) -> dict:
         cfg, model, batch, bsz = setup(args.config, n, t, args.batch_size, device, realistic=True)
     if args.impl == "reference":
         model = reference_of(model)
+    elif args.impl == "ours-stored":
+        model = without_checkpointing(model)
     res = measure(model, cfg, batch, bsz, args.batches, device)
     res.pop("mu")
     res.update(config=args.config, size=args.size, impl=args.impl, batch_size=bsz,
@@ -232,6 +307,8 @@ def main():
     ap.add_argument("--device", default="auto")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--stored", action="store_true",
+                    help="also time ours with edge_checkpoint off (every activation stored)")
     ap.add_argument("--json", default=None, help="also write the results here")
     # internal: one case in a subprocess
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -247,7 +324,7 @@ def main():
         return
     name = torch.cuda.get_device_name() if args.device == "cuda" else f"CPU ({args.threads} thread(s))"
     print(f"device: {name}; torch {torch.__version__}; timed batches: {args.batches}")
-    impls = ["ours"] + ([] if args.no_reference else ["reference"])
+    impls = ["ours"] + (["ours-stored"] if args.stored else []) + ([] if args.no_reference else ["reference"])
     rows = []
     for config in args.configs.split(","):
         for size in args.sizes.split(","):
@@ -272,6 +349,11 @@ def main():
         Path(args.json).write_text(json.dumps(rows, indent=2))
 
 
+def _alloc(res) -> str:
+    a = res.get("alloc_peak_bytes")
+    return f", allocated peak {a / 2**20:.1f} MiB" if a and a != res.get("peak_bytes") else ""
+
+
 def print_row(row):
     o, r = row.get("ours"), row.get("reference")
     if o is None:
@@ -281,14 +363,22 @@ def print_row(row):
     line = (f"{row['config']:9s} N x T={size:6s} B={o['batch_size']:3d} params={o['params']:>10,} "
             f"pairs {o.get('pairs', 0)}/{o.get('padded_pairs', 0)} | ours: "
             f"{o['graphs_per_s']:8.3g} graphs/s, peak {o['peak_bytes'] / 2**20:8.1f} MiB "
-            f"(saved for backward {o['saved_bytes'] / 2**20:7.1f} MiB), "
+            f"(saved for backward {o['saved_bytes'] / 2**20:7.1f} MiB{_alloc(o)}), "
             f"{o['infer_ms_per_window']:7.2f} ms/window")
+    st = row.get("ours-stored")
+    if st:
+        line += (f" | ours, activations stored: {st['graphs_per_s']:8.3g} graphs/s, "
+                 f"peak {st['peak_bytes'] / 2**20:8.1f} MiB{_alloc(st)}")
+        if r:
+            line += f" (x{max(r['peak_bytes'], 1) / max(st['peak_bytes'], 1):.2f} less than the reference)"
     if r:
         line += (f" | reference: {r['graphs_per_s']:8.3g} graphs/s, peak {r['peak_bytes'] / 2**20:8.1f} MiB "
-                 f"(saved {r['saved_bytes'] / 2**20:7.1f} MiB), "
+                 f"(saved {r['saved_bytes'] / 2**20:7.1f} MiB{_alloc(r)}), "
                  f"{r['infer_ms_per_window']:7.2f} ms/window | speed x{o['graphs_per_s'] / r['graphs_per_s']:.2f}, "
                  f"memory x{max(r['peak_bytes'], 1) / max(o['peak_bytes'], 1):.2f} less "
-                 f"(saved x{max(r['saved_bytes'], 1) / max(o['saved_bytes'], 1):.2f}), "
+                 f"(saved x{max(r['saved_bytes'], 1) / max(o['saved_bytes'], 1):.2f}"
+                 + (f", allocated x{r['alloc_peak_bytes'] / max(o['alloc_peak_bytes'], 1):.2f}"
+                    if o.get("alloc_peak_bytes") and r.get("alloc_peak_bytes") else "") + "), "
                  + (f"max |mu diff| {row['max_abs_mu_diff']:.2e}" if "max_abs_mu_diff" in row else ""))
     print(line, flush=True)
 

@@ -6,6 +6,8 @@ Three ways in::
         --fractions 0.01 0.05 0.1 0.25 0.5 1 --seeds 10 --out reports/synthetic
     stars evaluate --experiment experiments/transfer.toml --out reports/transfer
     stars evaluate --predictions vlm.csv [--macro-classes avoid follow not_consider] [--out DIR]
+    stars evaluate --run runs/ho --data eth_ucy.h5 --tasks same_group --protocol leave-one-group-out \
+        --pair-readouts zcat zsym pre-mp raw --baselines weighted-random --fractions 1 --out reports/groups
 
 Command-line options override the experiment file's fields.
 """
@@ -38,6 +40,16 @@ def add_arguments(parser):
                         help="weighted-random mlp autoencoder random-forest random-encoder supervised "
                              "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
     parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME", help="robot bystander")
+    parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out"),
+                        help="split: the store's train/val/test (default); leave-one-group-out: each "
+                             "group (scene) is the test set in turn, the probe trained on the others")
+    parser.add_argument("--inner-val-fraction", type=float, default=None, metavar="F",
+                        help="leave-one-group-out: share of the training groups' windows used for "
+                             "early stopping (default 0.15)")
+    parser.add_argument("--pair-readouts", nargs="+", default=None, metavar="NAME",
+                        help="pair tasks: zcat ([z_i||z_j]) zsym ([z_i+z_j||abs(z_i-z_j)]) pre-mp "
+                             "(edge encoder before message passing) raw (pooled edge features; "
+                             "default: all four)")
     parser.add_argument("--class-weight", action="store_true", default=None, help="balanced class weights")
     parser.add_argument("--no-plots", action="store_true", help="skip the latent projections")
     parser.add_argument("--allow-transfer", action="store_true", default=None,
@@ -91,6 +103,12 @@ def build_experiment(args):
         exp.baselines = list(args.baselines)
     if args.ablations is not None:
         exp.ablations = list(args.ablations)
+    if args.protocol is not None:
+        exp.protocol = args.protocol
+    if args.inner_val_fraction is not None:
+        exp.inner_val_fraction = args.inner_val_fraction
+    if args.pair_readouts is not None:
+        exp.pair_readouts = list(args.pair_readouts)
     if args.class_weight:
         exp.class_weight = True
     if args.no_plots:

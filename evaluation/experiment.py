@@ -10,6 +10,8 @@ An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for e
     seeds = 10
     baselines = ["weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder"]
     ablations = ["robot", "bystander"]
+    protocol = "split"                      # or "leave-one-group-out" (each scene held out in turn)
+    pair_readouts = ["zcat", "zsym", "pre-mp", "raw"]   # pair tasks (e.g. same_group) only
 
     [[pretrain]]                            # optional: runs to pretrain first (into OUT/runs/)
     name = "he-synthetic-only"
@@ -41,6 +43,9 @@ from evaluation.baselines import (
     weighted_random,
 )
 from evaluation.metrics import task_metrics
+from evaluation.pairs import LABELS as PAIR_LABELS
+from evaluation.pairs import READOUTS as PAIR_READOUTS
+from evaluation.pairs import RUN_READOUTS as PAIR_RUN_READOUTS
 from evaluation.probe import ProbeConfig, fit_probes
 from evaluation.readout import graph_readout, node_readout
 from evaluation.subsets import DEFAULT_FRACTIONS, check_fractions, entry_levels
@@ -51,6 +56,10 @@ BASELINES = ("weighted-random", "mlp", "autoencoder", "random-forest", "random-e
              "supervised", "raw-attributes", "raw-linear")
 """Baseline names an experiment may list."""
 ABLATIONS = ("robot", "bystander")
+PROTOCOLS = ("split", "leave-one-group-out")
+"""``split``: the store's train/val/test; ``leave-one-group-out``: each group (scene) is the test
+set in turn, the probe trains on the others (see :func:`logo_folds`)."""
+INNER_VAL_STREAM = 0x10C0  # separates the inner validation draw of a fold from other seeds
 
 
 @dataclass
@@ -95,6 +104,14 @@ class Experiment:
     """Probe a store of a dataset a run was not trained on (Ho only; He refuses)."""
     batch_size: int = 64
     """Encoding batch size."""
+    protocol: str = "split"
+    """``split`` (the store's train/val/test) or ``leave-one-group-out`` (each scene held out in turn)."""
+    inner_val_fraction: float = 0.15
+    """Leave-one-group-out: share of the training groups' windows kept for early stopping."""
+    pair_readouts: list[str] = field(default_factory=lambda: list(PAIR_READOUTS))
+    """Pair-task readouts (``zcat``, ``zsym``, ``pre-mp`` per run; ``raw``, the pooled edge-feature baseline)."""
+    pair_class_weight: bool = True
+    """Balanced class weights in the probes of pair tasks (rare positives)."""
 
     @property
     def seed_list(self) -> list[int]:
@@ -130,6 +147,13 @@ class Experiment:
             bad = sorted(set(getattr(self, name)) - known)
             if bad:
                 raise UserError(f"{where}: [{name}] unknown fields {bad}; known: {sorted(known)}")
+        if self.protocol not in PROTOCOLS:
+            raise UserError(f"{where}: unknown protocol {self.protocol!r}; known: {list(PROTOCOLS)}")
+        for r in self.pair_readouts:
+            if r not in PAIR_READOUTS:
+                raise UserError(f"{where}: unknown pair readout {r!r}; known: {list(PAIR_READOUTS)}")
+        if not 0.0 < float(self.inner_val_fraction) < 1.0:
+            raise UserError(f"{where}: inner_val_fraction must be in (0, 1), got {self.inner_val_fraction!r}")
         _ = self.seed_list
         if not self.data:
             raise UserError(f"{where}: no store to probe (data = ...)")
@@ -178,6 +202,8 @@ class TaskData:
     levels: np.ndarray
     """``[S, n_train]`` entry levels (:func:`evaluation.subsets.entry_levels`)."""
     num_fractions: int
+    fold: str = ""
+    """Held-out group of a leave-one-group-out fold (``""`` under the store's split)."""
 
     @property
     def y_train(self):
@@ -207,17 +233,40 @@ class Results:
     """``{method, task, silhouette, knn_accuracy, k, png}``."""
     extra: dict = field(default_factory=dict)
 
-    def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int]):
-        """Score ``preds [S, F, n_test]`` and append the rows."""
+    folds: dict[str, list[str]] = field(default_factory=dict)
+    """Leave-one-group-out: ``{task: [held-out groups scored]}`` (empty under the store's split)."""
+
+    def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int],
+            scores: np.ndarray | None = None):
+        """Score ``preds [S, F, n_test]`` (and positive-class ``scores``, pair tasks) and append the rows.
+
+        Rows of a leave-one-group-out fold carry ``fold`` (the held-out group).
+        """
         t = td.task
-        m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset)
+        m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset,
+                         scores=scores if t.level == "pair" else None)
         if method not in self.methods:
             self.methods.append(method)
+        extra = {"fold": td.fold} if td.fold else {}
         for name, v in m.items():
             for s, seed in enumerate(seeds):
                 for f, frac in enumerate(self.fractions):
                     self.rows.append(dict(method=method, task=t.name, metric=name, fraction=frac,
-                                          seed=int(seed), value=float(v[s, f])))
+                                          seed=int(seed), value=float(v[s, f]), **extra))
+
+    def add_probe(self, method: str, td: TaskData, out: tuple, seeds: list[int]):
+        """:meth:`add` for a probe's ``(predictions, scores)``."""
+        self.add(method, td, out[0], seeds, out[1])
+
+    def add_fold_means(self):
+        """Rows ``fold = "mean"``: per method, task, metric, fraction and seed, the mean over the folds."""
+        acc: dict[tuple, list[float]] = {}
+        for r in self.rows:
+            if r.get("fold", "") not in ("", "mean"):
+                acc.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r["seed"]), []).append(r["value"])
+        for (m, t, k, f, s), v in acc.items():
+            self.rows.append(dict(method=m, task=t, metric=k, fraction=f, seed=s,
+                                  value=float(np.mean(v)), fold="mean"))
 
 
 class _Progress:
@@ -255,10 +304,87 @@ def _features(rows_feats, rows_window, rows_node, rows_tau, robot_code, td: Task
     return node_readout(rows_feats, rows_window, rows_node, rows_tau, robot_code, it.window, it.node, mode)
 
 
-def _probe(x: np.ndarray, td: TaskData, pcfg: ProbeConfig) -> np.ndarray:
+def _probe(x: np.ndarray, td: TaskData, pcfg: ProbeConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(predictions [S, F, n_test], positive-class probabilities [S, F, n_test] or None)``."""
     fit = fit_probes(x[td.train], td.y_train, td.levels, td.num_fractions, x[td.val], td.y_val,
                      len(td.task.classes), td.task.binary, pcfg)
-    return fit.predict(x[td.test])
+    z = fit.logits(x[td.test])
+    if td.task.binary:
+        return (z[..., 0] > 0).long().numpy(), torch_sigmoid(z[..., 0])
+    return z.argmax(dim=-1).numpy(), None
+
+
+def torch_sigmoid(z) -> np.ndarray:
+    import torch
+
+    return torch.sigmoid(z).double().numpy()
+
+
+def prior_scores(y_train: np.ndarray, levels: np.ndarray, num_fractions: int, n_test: int) -> np.ndarray:
+    """``[S, F, n_test]`` constant score = the subset's share of positives (a chance-level AP)."""
+    S = levels.shape[0]
+    out = np.zeros((S, num_fractions, n_test))
+    for s in range(S):
+        for f in range(num_fractions):
+            sub = y_train[levels[s] <= f]
+            out[s, f] = (sub == 1).mean() if sub.size else 0.0
+    return out
+
+
+def logo_folds(items: Items, fractions, seeds, inner_val_fraction: float, where: str = "store"
+               ) -> tuple[list[TaskData], list[str]]:
+    """Leave-one-group-out folds of a task: each group (scene) with items is the test set in turn.
+
+    The probe trains on the other groups' items; a seeded share ``inner_val_fraction`` of their
+    windows (at least one; drawn from ``SeedSequence([INNER_VAL_STREAM, fold])``, the same for
+    every seed and method) is the validation set for early stopping. Windows, not items, are
+    drawn, so the pairs or nodes of one window are never split between training and validation;
+    the test group never enters either. Returns the folds and a note per group that was skipped
+    (a binary task's group without a positive, or training items of one class only).
+    """
+    if items.group is None:
+        raise UserError(f"{where}: leave-one-group-out needs the windows' groups")
+    groups = sorted(np.unique(items.group).tolist())
+    if len(groups) < 2:
+        raise UserError(f"{where}: task {items.task.name!r}: leave-one-group-out needs items in two "
+                        f"groups at least; all are in {groups}")
+    folds, notes = [], []
+    for k, g in enumerate(groups):
+        test = np.flatnonzero(items.group == g)
+        rest = np.flatnonzero(items.group != g)
+        if items.task.binary and not (items.y[test] == 1).any():
+            notes.append(f"{items.task.name}: group {g!r} not scored (no {items.task.classes[1]!r} item).")
+            continue
+        wins = np.unique(items.window[rest])
+        rng = np.random.default_rng(np.random.SeedSequence([INNER_VAL_STREAM, k]))
+        n_val = int(min(len(wins) - 1, max(1, round(inner_val_fraction * len(wins)))))
+        val_w = wins[rng.permutation(len(wins))[:n_val]]
+        is_val = np.isin(items.window[rest], val_w)
+        train, val = rest[~is_val], rest[is_val]
+        if len(np.unique(items.y[train])) < 2 or not len(val):
+            notes.append(f"{items.task.name}: group {g!r} not scored (the other groups' training items "
+                         "hold one class only).")
+            continue
+        levels = entry_levels(items.y[train], fractions, seeds)
+        folds.append(TaskData(items.task, items, train, val, test, levels, len(fractions), fold=g))
+    if not folds:
+        raise UserError(f"{where}: task {items.task.name!r}: no group can be held out ({'; '.join(notes)})")
+    return folds, notes
+
+
+class _TaskMemo:
+    """Features of the current task, shared by its folds (cleared when the task changes)."""
+
+    def __init__(self):
+        self.task, self.store = None, {}
+
+    def __call__(self, td: TaskData, key, fn, *args, **kwargs):
+        """``fn(*args, **kwargs)``, computed once per task and ``key``."""
+        if td.task.name != self.task:
+            self.task, self.store = td.task.name, {}
+        if key not in self.store:
+            self.store[key] = fn(*args, **kwargs)
+        return self.store[key]
 
 
 def check_run_dataset(run_dir, infos, store_info, allow_transfer: bool, variant: str):
@@ -298,9 +424,9 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
     F = len(fractions)
     store = Store(exp.data)
     info = store.info
-    table = LabelTable.from_store(store)
     tasks = tasks_override or ([parse_task(t, info, where=str(exp.data)) for t in exp.tasks]
                                if exp.tasks else default_tasks(info))
+    table = LabelTable.from_store(store, pair_names=[t.name for t in tasks if t.level == "pair"])
     if not tasks:
         raise UserError(f"{exp.data}: the store has no labels to probe")
     res = Results(fractions=fractions, tasks=tasks)
@@ -312,15 +438,50 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
         check_run_dataset(r, infos, info, exp.allow_transfer, cfg.variant)
 
     tds: list[TaskData] = []
+    logo = exp.protocol == "leave-one-group-out"
     for t in tasks:
-        items = task_items(table, t, where=str(exp.data))
+        items = task_items(table, t, where=str(exp.data), check_splits=not logo)
+        if logo:
+            folds, notes = logo_folds(items, fractions, seeds, exp.inner_val_fraction, where=str(exp.data))
+            tds.extend(folds)
+            res.notes.extend(notes)
+            res.folds[t.name] = [td.fold for td in folds]
+            continue
         train, val, test = items.index("train"), items.index("val"), items.index("test")
         levels = entry_levels(items.y[train], fractions, seeds)
         td = TaskData(t, items, train, val, test, levels, F)
         tds.append(td)
+    if logo:
+        res.notes.append(
+            "Protocol: leave one group (scene) out. Each group with items is the test set in turn; the "
+            f"probe trains on the other groups, {exp.inner_val_fraction:g} of their windows (seeded) kept "
+            "for early stopping. Tables show the mean over the held-out groups; the per-group table follows.")
+    has_pair = any(td.task.level == "pair" for td in tds)
+    pair_run_readouts = [r for r in exp.pair_readouts if r in PAIR_RUN_READOUTS]
+    if has_pair and exp.pair_class_weight:
+        res.notes.append("Pair tasks: the probes use balanced class weights (positives are rare); "
+                         "the headline metric is the average precision (AP) of the positive class, "
+                         "F1 at probability 0.5 beside it.")
 
     k_costly = len(seeds) if exp.baseline_seeds is None else max(1, min(len(seeds), int(exp.baseline_seeds)))
     pcfg = ProbeConfig(**{**exp.probe, "class_weight": exp.class_weight or exp.probe.get("class_weight", False)})
+    pcfg_pair = dataclasses.replace(pcfg, class_weight=True) if exp.pair_class_weight else pcfg
+
+    def probe(x, td):
+        return _probe(x, td, pcfg_pair if td.task.level == "pair" else pcfg)
+
+    memo = _TaskMemo()
+    skipped_pair: set[str] = set()
+
+    def node_or_graph(td, what: str) -> bool:
+        """True for node/graph tasks; for a pair task records that ``what`` does not apply."""
+        if td.task.level != "pair":
+            return True
+        if what not in skipped_pair:
+            skipped_pair.add(what)
+            res.notes.append(f"{what}: node and graph tasks only (pair tasks use the pair readouts "
+                             "and the raw pooled edge features).")
+        return False
     mcfg = MLPConfig(**{**exp.mlp, "class_weight": exp.class_weight or exp.mlp.get("class_weight", False)})
     # One intra-op thread unless asked: the probes' products are small, and on a shared
     # machine extra threads spin rather than help.
@@ -328,7 +489,8 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
 
     torch.set_num_threads(int(os.environ.get("STARS_EVAL_THREADS", "1")))
 
-    n_steps = len(tds) * (len(loaded) * (1 + len(exp.ablations)) + len(exp.baselines)) + 1
+    n_steps = len(tds) * (len(loaded) * (1 + len(exp.ablations) + len(pair_run_readouts))
+                          + len(exp.baselines) + 1) + 1
     bar = _Progress(n_steps, progress)
     robot = info.robot_code
     plots = []
@@ -341,17 +503,37 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
             name = method_name(ld[1], r, names)
             names.append(name)
             bar.note(f"encode {name}")
-            lat = encode_store(ld, exp.data, batch_size=exp.batch_size)
+            lat = encode_store(ld, exp.data, batch_size=exp.batch_size,
+                               with_pairs=has_pair and "pre-mp" in pair_run_readouts)
+            plotted = set()
             for td in tds:
-                x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td)
-                res.add(name, td, _probe(x, td, pcfg), seeds)
+                if td.task.level == "pair":
+                    _pair_methods(res, name, lat, td, pair_run_readouts, probe, memo, seeds, bar)
+                    continue
+                x = memo(td, (name, "full"), _features, lat.mu, lat.window, lat.node, lat.tau, robot, td)
+                res.add_probe(name, td, probe(x, td), seeds)
                 bar.step(f"{name} {td.task.name}")
-                if exp.latent_plots and td.task.level == "node":
+                if exp.latent_plots and td.task.level == "node" and td.task.name not in plotted:
+                    plotted.add(td.task.name)
                     plots.append((name, td, lat))
                 for ab in exp.ablations:
-                    x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td, mode=ab)
-                    res.add(f"{name} ({ab} only)", td, _probe(x, td, pcfg), seeds)
+                    x = memo(td, (name, ab),
+                             _features, lat.mu, lat.window, lat.node, lat.tau, robot, td, mode=ab)
+                    res.add_probe(f"{name} ({ab} only)", td, probe(x, td), seeds)
                     bar.step(f"{name} {ab} {td.task.name}")
+            del lat
+
+        # ---- pair tasks: the raw pooled edge features (no run)
+        if has_pair and "raw" in exp.pair_readouts:
+            from evaluation.pairs import raw_pooled
+
+            for td in tds:
+                if td.task.level != "pair":
+                    continue
+                it = td.items
+                x = memo(td, ("raw-pair",), raw_pooled, store, it.window, it.node, it.node2)
+                res.add_probe(PAIR_LABELS["raw"], td, probe(x, td), seeds)
+                bar.step(f"raw pooled edges {td.task.name}")
 
         raw = None
 
@@ -368,29 +550,34 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
             if b == "weighted-random":
                 for td in tds:
                     p = weighted_random(td.y_train, td.levels, F, len(td.test), len(td.task.classes), seeds)
-                    res.add("Weighted random", td, p, seeds)
+                    sc = prior_scores(td.y_train, td.levels, F, len(td.test)) if td.task.binary else None
+                    res.add("Weighted random", td, p, seeds, sc)
                     bar.step(f"weighted random {td.task.name}")
             elif b == "mlp":
-                rw = raw_rows_cached()
+                rw = raw_rows_cached() if any(t.task.level != "pair" for t in tds) else None
                 for td in tds:
-                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    if not node_or_graph(td, "MLP (raw)"):
+                        continue
+                    x = memo(td, ("mlp",), _features, rw.feats, rw.window, rw.node, rw.tau, robot, td)
                     p = mlp_sweep(x[td.train], td.y_train, td.levels[:k_costly], F, x[td.val], td.y_val,
                                   x[td.test], len(td.task.classes), td.task.binary, seeds[:k_costly], mcfg)
                     res.add("MLP (raw)", td, p, seeds[:k_costly])
                     bar.step(f"MLP {td.task.name}")
             elif b == "raw-linear":
-                rw = raw_rows_cached()
+                rw = raw_rows_cached() if any(t.task.level != "pair" for t in tds) else None
                 for td in tds:
-                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
-                    res.add("Linear (raw)", td, _probe(x, td, pcfg), seeds)
+                    if not node_or_graph(td, "Linear (raw)"):
+                        continue
+                    x = memo(td, ("raw-linear",), _features, rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    res.add_probe("Linear (raw)", td, probe(x, td), seeds)
                     bar.step(f"linear raw {td.task.name}")
             elif b == "random-forest":
-                rw = raw_rows_cached()
+                rw = raw_rows_cached() if any(t.task.level == "graph" for t in tds) else None
                 for td in tds:
                     if td.task.level != "graph":
                         bar.step("random forest: graph tasks only")
                         continue
-                    x = _features(rw.feats, rw.window, rw.node, rw.tau, robot, td)
+                    x = memo(td, ("rf",), _features, rw.feats, rw.window, rw.node, rw.tau, robot, td)
                     p = random_forest_sweep(x[td.train], td.y_train, td.levels[:k_costly], F, x[td.test],
                                             seeds[:k_costly])
                     res.add("Random forest (raw)", td, p, seeds[:k_costly])
@@ -398,11 +585,16 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                 if not any(td.task.level == "graph" for td in tds):
                     res.notes.append("Random forest: graph-level tasks only (as in the paper); none requested.")
             elif b == "autoencoder":
+                if not any(t.task.level != "pair" for t in tds):
+                    node_or_graph(tds[0], "Autoencoder (no graph)")
+                    continue
                 rw = raw_rows_cached()
                 codes = _autoencoder_codes(exp, loaded, run_dirs, store, rw, seeds[0], bar)
                 for td in tds:
-                    x = _features(codes, rw.window, rw.node, rw.tau, robot, td)
-                    res.add("Autoencoder (no graph)", td, _probe(x, td, pcfg), seeds)
+                    if not node_or_graph(td, "Autoencoder (no graph)"):
+                        continue
+                    x = memo(td, ("ae",), _features, codes, rw.window, rw.node, rw.tau, robot, td)
+                    res.add_probe("Autoencoder (no graph)", td, probe(x, td), seeds)
                     bar.step(f"autoencoder {td.task.name}")
             elif b == "random-encoder":
                 if not loaded:
@@ -412,15 +604,21 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                     continue
                 for r, ld in zip(run_dirs, loaded, strict=True):
                     rnd = _random_encoder(ld, r, seeds[0])
-                    lat = encode_store(rnd, exp.data, batch_size=exp.batch_size)
+                    lat = encode_store(rnd, exp.data, batch_size=exp.batch_size,
+                                       with_pairs=has_pair and "pre-mp" in pair_run_readouts)
                     label = f"Random encoder ({ld[1].variant.capitalize()})"
-                    if label in res.methods:
+                    if label in res.methods or any(m.startswith(label + " ") for m in res.methods):
                         label = f"{label[:-1]}, {r.name})"
+                    plotted = set()
                     for td in tds:
-                        x = _features(lat.mu, lat.window, lat.node, lat.tau, robot, td)
-                        res.add(label, td, _probe(x, td, pcfg), seeds)
-                    if exp.latent_plots:
-                        plots.extend((label, td, lat) for td in tds if td.task.level == "node")
+                        if td.task.level == "pair":
+                            _pair_methods(res, label, lat, td, pair_run_readouts, probe, memo, seeds, None)
+                            continue
+                        x = memo(td, (label,), _features, lat.mu, lat.window, lat.node, lat.tau, robot, td)
+                        res.add_probe(label, td, probe(x, td), seeds)
+                        if exp.latent_plots and td.task.level == "node" and td.task.name not in plotted:
+                            plotted.add(td.task.name)
+                            plots.append((label, td, lat))
                 for _ in tds:
                     bar.step("random encoder")
             elif b == "raw-attributes":
@@ -436,13 +634,16 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                     if td.task.level != "graph":  # the robot's own attributes say nothing per pedestrian
                         bar.step("raw attributes: graph tasks only")
                         continue
-                    x = _features(ar.feats, ar.window, ar.node, ar.tau, robot, td, mode="robot")
-                    res.add("Raw robot attributes", td, _probe(x, td, pcfg), seeds)
+                    x = memo(td, ("attrs",),
+                             _features, ar.feats, ar.window, ar.node, ar.tau, robot, td, mode="robot")
+                    res.add_probe("Raw robot attributes", td, probe(x, td), seeds)
                     bar.step(f"raw attributes {td.task.name}")
             elif b == "supervised":
                 from evaluation.supervised import supervised_sweep
 
                 for td in tds:
+                    if not node_or_graph(td, "Supervised"):
+                        continue
                     p, label, note = supervised_sweep(exp, loaded, run_dirs, td, seeds[:k_costly], fractions)
                     if p is not None:
                         res.add(label, td, p, seeds[:k_costly])
@@ -468,12 +669,35 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
     finally:
         bar.close()
         store.close()
+    if logo:
+        res.add_fold_means()
     res.extra["counts"] = {td.task.name: {"train": int(len(td.train)), "val": int(len(td.val)),
                                           "test": int(len(td.test)),
                                           "subset_sizes": [int((td.levels[0] <= f).sum()) for f in range(F)]}
-                           for td in tds}
+                           for td in tds if not td.fold}
+    if logo:
+        res.extra["protocol"] = "leave-one-group-out"
+        res.extra["fold_counts"] = {
+            td.task.name: {} for td in tds}
+        for td in tds:
+            res.extra["fold_counts"][td.task.name][td.fold] = {
+                "train": int(len(td.train)), "val": int(len(td.val)), "test": int(len(td.test)),
+                "test_positive": int((td.y_test == 1).sum()) if td.task.binary else None,
+                "subset_sizes": [int((td.levels[0] <= f).sum()) for f in range(F)]}
     res.extra["costly_seeds"] = seeds[:k_costly]
     return res
+
+
+def _pair_methods(res: Results, name: str, lat, td: TaskData, readouts, probe, memo, seeds, bar):
+    """One method row per pair readout of a run's (or a random encoder's) latents."""
+    from evaluation.pairs import pair_readout
+
+    it = td.items
+    for ro in readouts:
+        x = memo(td, (name, ro), pair_readout, ro, lat, it.window, it.node, it.node2)
+        res.add_probe(f"{name} {PAIR_LABELS[ro]}", td, probe(x, td), seeds)
+        if bar is not None:
+            bar.step(f"{name} {ro} {td.task.name}")
 
 
 def _random_encoder(loaded, run_dir, seed: int):

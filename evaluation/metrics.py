@@ -3,7 +3,9 @@
 Predictions may carry leading axes (e.g. ``[seeds, fractions, n]``) against one reference
 ``[n]``; every function returns the metric with those leading axes. Definitions follow
 scikit-learn's ``f1_score`` (a class with no true and no predicted item scores 0, sklearn's
-``zero_division=0``) and SocialNav-SUB's probability of agreement.
+``zero_division=0``) and SocialNav-SUB's probability of agreement. Average precision (for
+rare-positive binary tasks such as pair tasks) follows ``average_precision_score``: the
+step-wise area under the precision-recall curve, one step per distinct score.
 """
 
 from __future__ import annotations
@@ -50,6 +52,34 @@ def binary_f1(y_true, y_pred) -> np.ndarray:
     return per_class_f1(y_true, y_pred, 2)[..., 1]
 
 
+def average_precision(y_true, scores) -> np.ndarray:
+    """Average precision of the positive class (index 1) for ``scores [..., n]``; ``nan`` without positives.
+
+    ``AP = sum_k (R_k - R_{k-1}) P_k`` over the distinct score thresholds, highest first
+    (scikit-learn's ``average_precision_score``): items with equal scores enter together, so
+    every positive of a tie contributes the precision at the end of its tie.
+    """
+    y = np.asarray(y_true, dtype=np.int64) == 1
+    s = np.asarray(scores, dtype=np.float64)
+    n = y.shape[0]
+    pos = int(y.sum())
+    lead = s.shape[:-1]
+    if pos == 0 or n == 0:
+        return np.full(lead, np.nan)
+    order = np.argsort(-s, axis=-1, kind="stable")
+    s_sorted = np.take_along_axis(s, order, axis=-1)
+    y_sorted = y[order]
+    tp = np.cumsum(y_sorted, axis=-1)
+    precision = tp / np.arange(1, n + 1)
+    # index of the last item of each item's tie (the next distinct-score boundary at or after it)
+    last = np.ones(s_sorted.shape, bool)
+    last[..., :-1] = s_sorted[..., 1:] != s_sorted[..., :-1]
+    end = np.where(last, np.arange(n), n)
+    end = np.flip(np.minimum.accumulate(np.flip(end, -1), axis=-1), -1)
+    p_end = np.take_along_axis(precision, end, axis=-1)
+    return (p_end * y_sorted).sum(axis=-1) / pos
+
+
 def accuracy(y_true, y_pred) -> np.ndarray:
     return (np.asarray(y_pred) == np.asarray(y_true)).mean(axis=-1)
 
@@ -82,13 +112,14 @@ def probability_of_agreement(shares: np.ndarray, y_pred: np.ndarray) -> np.ndarr
 
 
 def task_metrics(y_true, y_pred, classes: Sequence[str], binary: bool,
-                 subset: Sequence[int] | None = None, shares: np.ndarray | None = None
-                 ) -> dict[str, np.ndarray]:
+                 subset: Sequence[int] | None = None, shares: np.ndarray | None = None,
+                 scores: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """All metrics of one task, each with the leading axes of ``y_pred``.
 
     Keys: ``f1`` (positive class, binary tasks) or ``macro_f1`` (over ``subset``), ``f1/<class>``
     per class, ``accuracy`` and ``pa`` (probability of agreement; from ``shares`` when given,
-    otherwise from the single reference label, where it equals accuracy).
+    otherwise from the single reference label, where it equals accuracy), and ``ap`` (average
+    precision of the positive class) when a binary task's positive-class ``scores`` are given.
     """
     c = len(classes)
     per = per_class_f1(y_true, y_pred, c)
@@ -104,4 +135,6 @@ def task_metrics(y_true, y_pred, classes: Sequence[str], binary: bool,
     if shares is None:
         shares = reference_shares(y_true, c)
     out["pa"] = probability_of_agreement(shares, y_pred)
+    if binary and scores is not None:
+        out["ap"] = average_precision(y_true, scores)
     return out

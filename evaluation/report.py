@@ -4,6 +4,10 @@ The folder is built under a temporary name beside the target and swapped in when
 an interrupted evaluation leaves the previous report untouched. ``results.csv`` and
 ``results.json`` hold no timings or paths of temporary files: the same experiment and seeds give
 byte-identical files.
+
+Under leave-one-group-out every row also names its ``fold`` (the held-out group, or ``mean``:
+the mean over the folds per seed); the main tables and plots show the ``mean`` rows and a
+per-group table follows them.
 """
 
 from __future__ import annotations
@@ -22,23 +26,41 @@ from evaluation.experiment import Results
 from stars.io import current_umask
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
+"""Columns of ``results.csv``; leave-one-group-out adds ``fold`` after ``task``."""
+METRIC_NAMES = {"f1": "F1", "macro_f1": "macro F1", "ap": "average precision"}
+
+
+def _has_folds(res: Results) -> bool:
+    return any("fold" in r for r in res.rows)
 
 
 def summarise(res: Results) -> list[dict]:
-    """Mean and standard deviation (over seeds, ddof=0) per method, task, metric and fraction."""
+    """Mean and standard deviation (over seeds, ddof=0) per method, task, metric, fraction (and fold)."""
     groups: dict[tuple, list[float]] = {}
     for r in res.rows:
-        groups.setdefault((r["method"], r["task"], r["metric"], r["fraction"]), []).append(r["value"])
+        groups.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r.get("fold")), []).append(r["value"])
     out = []
-    for (m, t, k, f), v in groups.items():
+    for (m, t, k, f, fold), v in groups.items():
         a = np.asarray(v, np.float64)
-        out.append(dict(method=m, task=t, metric=k, fraction=f, mean=float(a.mean()),
-                        std=float(a.std()), n=int(a.size)))
+        row = dict(method=m, task=t, metric=k, fraction=f, mean=float(a.mean()),
+                   std=float(a.std()), n=int(a.size))
+        if fold is not None:
+            row["fold"] = fold
+        out.append(row)
     return out
 
 
-def _lookup(summary):
-    return {(s["method"], s["task"], s["metric"], s["fraction"]): s for s in summary}
+def _lookup(summary, fold: str | None = None):
+    """``{(method, task, metric, fraction): summary row}`` of one fold (``None``: rows without folds;
+    when every row has a fold, ``None`` means the ``mean`` rows)."""
+    if fold is None and any("fold" in s for s in summary):
+        fold = "mean"
+    return {(s["method"], s["task"], s["metric"], s["fraction"]): s for s in summary if s.get("fold") == fold}
+
+
+def _md(name: str) -> str:
+    """A method name safe inside a Markdown table cell."""
+    return name.replace("|", "\\|")
 
 
 def _pct(f: float) -> str:
@@ -48,10 +70,11 @@ def _pct(f: float) -> str:
 def results_csv(res: Results) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_FIELDS)
+    folds = _has_folds(res)
+    w.writerow(CSV_FIELDS[:2] + ("fold",) + CSV_FIELDS[2:] if folds else CSV_FIELDS)
     for r in res.rows:
-        w.writerow([r["method"], r["task"], r["metric"], repr(float(r["fraction"])), r["seed"],
-                    repr(float(r["value"]))])
+        w.writerow([r["method"], r["task"], *([r.get("fold", "")] if folds else []), r["metric"],
+                    repr(float(r["fraction"])), r["seed"], repr(float(r["value"]))])
     return buf.getvalue()
 
 
@@ -76,7 +99,29 @@ def headline_table(res: Results, task, summary) -> str:
                 txt = f"**{txt}**"
             cells.append(txt)
         n = look[(m, task.name, metric, res.fractions[0])]["n"]
-        lines.append(f"| {m}{'' if n == n_max else f' ({n} seeds)'} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_md(m)}{'' if n == n_max else f' ({n} seeds)'} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fold_table(res: Results, task, summary, fraction: float) -> str:
+    """Leave-one-group-out: method x held-out group at one fraction (pair tasks: ``F1 / AP``), and the mean."""
+    folds = res.folds.get(task.name, [])
+    pair = task.headline == "ap"
+    metrics = ["f1", "ap"] if pair else [task.headline]
+    looks = {f: _lookup(summary, f) for f in [*folds, "mean"]}
+    unit = " F1 / AP" if pair else ""
+    lines = ["| Method | " + " | ".join(f"{g}{unit}" for g in folds)
+             + (" | mean F1 | mean AP |" if pair else " | mean |"),
+             "|---|" + "---|" * (len(folds) + len(metrics))]
+    for m in res.methods:
+        if (m, task.name, metrics[0], fraction) not in looks["mean"]:
+            continue
+        cells = []
+        for g in folds:
+            s = [looks[g].get((m, task.name, k, fraction)) for k in metrics]
+            cells.append(" / ".join("-" if x is None else f"{x['mean']:.3f}" for x in s))
+        cells += [f"{looks['mean'][(m, task.name, k, fraction)]['mean']:.3f}" for k in metrics]
+        lines.append(f"| {_md(m)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -85,12 +130,15 @@ def class_table(res: Results, task, summary, fraction: float) -> str:
     look = _lookup(summary)
     metrics = [f"f1/{c}" for c in task.classes] + ["accuracy", "pa"]
     head = [f"F1 {c}" for c in task.classes] + ["accuracy", "PA"]
+    if task.headline == "ap":
+        metrics.append("ap")
+        head.append(f"AP {task.classes[1]}")
     lines = ["| Method | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
     for m in res.methods:
         if (m, task.name, metrics[0], fraction) not in look:
             continue
         cells = [f"{look[(m, task.name, k, fraction)]['mean']:.3f}" for k in metrics]
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_md(m)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -102,24 +150,28 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     look = _lookup(summary)
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    shown = [m for m in res.methods if (m, task.name, task.headline, res.fractions[0]) in look]
+    many = len(shown) > 8  # legend beside the axes, and line styles once the 10 colours repeat
+    fig, ax = plt.subplots(figsize=(9.5 if many else 6.5, 4.2))
     x = np.asarray(res.fractions) * 100
-    for m in res.methods:
-        if (m, task.name, task.headline, res.fractions[0]) not in look:
-            continue
+    for k, m in enumerate(shown):
         mean = np.array([look[(m, task.name, task.headline, f)]["mean"] for f in res.fractions])
         std = np.array([look[(m, task.name, task.headline, f)]["std"] for f in res.fractions])
-        ax.plot(x, mean, marker="o", label=m)
+        ax.plot(x, mean, marker="os^D"[k // 10 % 4], linestyle=("-", "--", ":", "-.")[k // 10 % 4], label=m)
         ax.fill_between(x, mean - std, mean + std, alpha=0.15)
     if len(x) > 1:
         ax.set_xscale("log")
     ax.set_xticks(x)
     ax.set_xticklabels([_pct(f) for f in res.fractions])
     ax.set_xlabel("labelled training data")
-    ax.set_ylabel("F1" if task.binary else "macro F1")
+    ax.set_ylabel(METRIC_NAMES.get(task.headline, task.headline)
+                  + (" (mean over held-out groups)" if _has_folds(res) else ""))
     ax.set_title(task.label)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
+    if many:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:
+        ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -131,10 +183,12 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
     parts = [f"# Evaluation: {title}", "",
              f"Probed store: {data_desc}", "",
              "Frozen representations, one linear probe per task on standardised readouts "
-             "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`), early stopping on the "
+             "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
+             "named in the method), early stopping on the "
              "validation split; nested stratified label subsets shared by every method of a seed. "
              "Mean ± std over seeds; best mean per column in bold.", ""]
     counts = res.extra.get("counts", {})
+    fold_counts = res.extra.get("fold_counts", {})
     for task in res.tasks:
         c = counts.get(task.name, {})
         parts += [f"## {task.label}", ""]
@@ -142,8 +196,18 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
             sizes = ", ".join(f"{_pct(f)}: {n}" for f, n in zip(res.fractions, c["subset_sizes"], strict=False))
             parts += [f"{task.level}-level task; items train/val/test {c['train']}/{c['val']}/{c['test']}; "
                       f"labelled subset sizes {sizes}.", ""]
-        parts += [headline_table(res, task, summary), "",
-                  f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
+        fc = fold_counts.get(task.name, {})
+        if fc:
+            desc = "; ".join(f"{g}: {v['train']}/{v['val']}/{v['test']}"
+                             + (f" ({v['test_positive']} {task.classes[1]!r})" if v.get("test_positive") is not None else "")
+                             for g, v in fc.items())
+            parts += [f"{task.level}-level task, leave one group out; items train/val/test per held-out "
+                      f"group: {desc}.", ""]
+        parts += [headline_table(res, task, summary), ""]
+        if res.folds.get(task.name):
+            parts += [f"Per held-out group at {_pct(res.fractions[-1])} of the labels:", "",
+                      fold_table(res, task, summary, res.fractions[-1]), ""]
+        parts += [f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
                   f"Per class at {_pct(res.fractions[-1])} of the labels:", "",
                   class_table(res, task, summary, res.fractions[-1]), ""]
         if len(res.fractions) > 1:
@@ -196,7 +260,7 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
                            subset=None if t.subset is None else list(t.subset), headline=t.headline)
                       for t in res.tasks],
             "summary": summary, "rows": res.rows, "latent_space": res.latent_stats,
-            "notes": res.notes, "extra": res.extra}, indent=1, sort_keys=True, default=str))
+            "notes": res.notes, "extra": res.extra, "folds": res.folds}, indent=1, sort_keys=True, default=str))
         (tmp / "plots").mkdir()
         for task in res.tasks:
             plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")

@@ -1,10 +1,13 @@
 """Downstream tasks and their labelled items, read from a store's labels.
 
 A task is one label of the store: a *node* task (one item per labelled non-robot node, e.g.
-the simulator's ``cause``) or a *graph* task (one item per labelled window, e.g. the robot
-labels ``competence``/``surprise``/``intention``). Two-class labels get a binary head and are
-scored by the F1 of the positive class (index 1); others get one multi-class head and are scored
-by the macro F1 over a chosen subset of classes (all by default).
+the simulator's ``cause``), a *graph* task (one item per labelled window, e.g. the robot
+labels ``competence``/``surprise``/``intention``) or a *pair* task (one item per labelled
+unordered pair ``i < j`` of a window, e.g. ETH/UCY's ``same_group``; the label is symmetric).
+Two-class labels get a binary head and are scored by the F1 of the positive class (index 1);
+others get one multi-class head and are scored by the macro F1 over a chosen subset of classes
+(all by default). Pair tasks are rare-positive (4.5% of ETH/UCY pairs are in one group), so
+their headline is the average precision of the positive class, with its F1 beside it.
 
 Task syntax on the command line: ``NAME`` or ``NAME:CLASS,CLASS,...`` (the macro subset), e.g.
 ``cause:avoid,follow,not_consider``.
@@ -13,7 +16,7 @@ Task syntax on the command line: ``NAME`` or ``NAME:CLASS,CLASS,...`` (the macro
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,7 +30,7 @@ class Task:
 
     name: str
     level: str
-    """``"node"`` or ``"graph"``."""
+    """``"node"``, ``"graph"`` or ``"pair"``."""
     classes: tuple[str, ...]
     subset: tuple[int, ...] | None = None
     """Macro-F1 classes (indices) for multi-class tasks; ``None`` = all."""
@@ -39,11 +42,15 @@ class Task:
     @property
     def headline(self) -> str:
         """The metric the report's main table shows."""
+        if self.level == "pair" and self.binary:
+            return "ap"
         return "f1" if self.binary else "macro_f1"
 
     @property
     def label(self) -> str:
         """Human-readable name with the subset, e.g. ``cause (macro F1 over avoid, follow)``."""
+        if self.headline == "ap":
+            return f"{self.name} (average precision of {self.classes[1]!r})"
         if self.binary:
             return f"{self.name} (F1 of {self.classes[1]!r})"
         sub = self.classes if self.subset is None else [self.classes[k] for k in self.subset]
@@ -58,10 +65,17 @@ def parse_task(spec: str, info: DatasetInfo, where: str = "store") -> Task:
         level, classes = "node", info.node_label_vocabs[name]
     elif name in info.graph_label_vocabs:
         level, classes = "graph", info.graph_label_vocabs[name]
+    elif name in info.pair_label_vocabs:
+        level, classes = "pair", info.pair_label_vocabs[name]
     else:
         known = sorted(info.node_label_vocabs) + sorted(info.graph_label_vocabs)
+        pairs = sorted(info.pair_label_vocabs)
         raise UserError(f"{where}: task {name!r} is not a label of dataset {info.name!r}; "
-                        f"its labels are {known}")
+                        f"its labels are {known + pairs}"
+                        + ("" if pairs else " (the store has no pair labels)"))
+    if level == "pair" and len(classes) != 2:
+        raise UserError(f"{where}: pair task {name!r} has {len(classes)} classes {list(classes)}; "
+                        "pair tasks must be binary (no/yes)")
     subset = None
     if sub.strip():
         subset = []
@@ -75,9 +89,56 @@ def parse_task(spec: str, info: DatasetInfo, where: str = "store") -> Task:
 
 
 def default_tasks(info: DatasetInfo) -> list[Task]:
-    """Every node and graph label of the dataset, macro over all classes."""
+    """Every node and graph label of the dataset, macro over all classes (pair tasks are asked by name)."""
     return ([Task(n, "node", tuple(v)) for n, v in sorted(info.node_label_vocabs.items())]
             + [Task(n, "graph", tuple(v)) for n, v in sorted(info.graph_label_vocabs.items())])
+
+
+def unordered_pairs(num_agents: np.ndarray, ordered: np.ndarray, where: str = "store",
+                    name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Labelled unordered pairs from the labels of every ordered pair ``i != j``.
+
+    ``num_agents [W]``; ``ordered [sum N(N-1)]`` the labels of the ordered off-diagonal pairs,
+    window by window, row-major (``(0,1), (0,2), ..., (1,0), (1,2), ...``), ``-1`` = none, as
+    ``Store.pair_label_array`` returns them. Returns ``(window, i, j, y)`` with ``i < j``: a
+    pair is labelled when either direction is; both directions labelled and different is a
+    :class:`UserError` (the label must be symmetric).
+    """
+    n = np.asarray(num_agents, dtype=np.int64)
+    ordered = np.asarray(ordered, dtype=np.int64)
+    sizes = n * n
+    if ordered.shape[0] != int((sizes - n).sum()):
+        raise UserError(f"{where}: pair label {name!r} has {ordered.shape[0]} ordered pairs, "
+                        f"expected {int((sizes - n).sum())}")
+    off = np.concatenate([[0], np.cumsum(sizes)])
+    win = np.repeat(np.arange(n.size), sizes)
+    local = np.arange(int(off[-1])) - off[win]
+    nn = n[win]
+    i, j = local // nn, local % nn
+    full = np.full(int(off[-1]), -1, np.int64)
+    full[i != j] = ordered
+    up = np.flatnonzero(i < j)
+    w_u, i_u, j_u = win[up], i[up], j[up]
+    a = full[up]
+    b = full[off[w_u] + j_u * n[w_u] + i_u]  # the same pair, the other direction
+    clash = (a >= 0) & (b >= 0) & (a != b)
+    if clash.any():
+        k = int(np.flatnonzero(clash)[0])
+        raise UserError(f"{where}: pair label {name!r} is not symmetric: window {int(w_u[k])}, "
+                        f"({int(i_u[k])}, {int(j_u[k])}) = {int(a[k])} but ({int(j_u[k])}, {int(i_u[k])}) = {int(b[k])}")
+    y = np.where(a >= 0, a, b)
+    keep = y >= 0
+    return w_u[keep], i_u[keep], j_u[keep], y[keep]
+
+
+@dataclass
+class PairLabels:
+    """The labelled unordered pairs (``i < j``) of one pair label."""
+
+    window: np.ndarray
+    i: np.ndarray
+    j: np.ndarray
+    y: np.ndarray
 
 
 @dataclass
@@ -97,17 +158,26 @@ class LabelTable:
     """``{name: [A]}``."""
     graph_labels: dict[str, np.ndarray]
     """``{name: [W]}``."""
+    pair_labels: dict[str, PairLabels] = field(default_factory=dict)
+    """``{name: labelled unordered pairs}``."""
+    groups: np.ndarray | None = None
+    """``[W]`` group (scene) name per window; leave-one-group-out holds these out."""
 
     @classmethod
-    def from_store(cls, store) -> LabelTable:
+    def from_store(cls, store, pair_names: Sequence[str] | None = None) -> LabelTable:
+        """The store's labels; ``pair_names`` limits the pair labels read (``None``: all of them)."""
         n = np.asarray(store.num_agents, dtype=np.int64)
         w = np.repeat(np.arange(len(n)), n)
         off = np.concatenate([[0], np.cumsum(n)[:-1]])
         node = np.arange(int(n.sum())) - np.repeat(off, n)
+        where = str(store.path)
+        pairs = {k: PairLabels(*unordered_pairs(n, store.pair_label_array(k), where, k))
+                 for k in store.info.pair_label_vocabs if pair_names is None or k in pair_names}
         return cls(info=store.info, splits=np.asarray(store.splits).astype(str), agent_window=w,
                    agent_node=node, agent_tau=store.tau_array(),
                    node_labels={k: store.node_label_array(k) for k in store.info.node_label_vocabs},
-                   graph_labels={k: store.graph_label_array(k) for k in store.info.graph_label_vocabs})
+                   graph_labels={k: store.graph_label_array(k) for k in store.info.graph_label_vocabs},
+                   pair_labels=pairs, groups=np.asarray(store.groups).astype(str))
 
     @classmethod
     def from_scenarios(cls, info: DatasetInfo, scenarios: Sequence, splits: Sequence[str]) -> LabelTable:
@@ -120,8 +190,15 @@ class LabelTable:
               for k in info.node_label_vocabs}
         gl = {k: np.array([s.graph_labels.get(k, -1) for s in scenarios], dtype=np.int64)
               for k in info.graph_label_vocabs}
+        pl = {}
+        for k in info.pair_label_vocabs:
+            offd = [np.asarray(s.pair_labels.get(k, np.full((s.num_agents, s.num_agents), -1)))
+                    [~np.eye(s.num_agents, dtype=bool)] for s in scenarios]
+            pl[k] = PairLabels(*unordered_pairs(n, np.concatenate(offd) if offd else np.zeros(0, np.int64),
+                                                "scenarios", k))
         return cls(info=info, splits=np.asarray(splits).astype(str), agent_window=w, agent_node=node,
-                   agent_tau=tau, node_labels=nl, graph_labels=gl)
+                   agent_tau=tau, node_labels=nl, graph_labels=gl, pair_labels=pl,
+                   groups=np.array([s.group for s in scenarios], dtype=str))
 
 
 @dataclass
@@ -132,28 +209,51 @@ class Items:
     window: np.ndarray
     """``[n]`` window index of each item."""
     node: np.ndarray
-    """``[n]`` node index (``-1`` for graph tasks)."""
+    """``[n]`` node index (``-1`` for graph tasks; the lower node ``i`` of a pair task)."""
     y: np.ndarray
     """``[n]`` class index."""
     split: np.ndarray
     """``[n]`` split name of the item's window."""
+    node2: np.ndarray | None = None
+    """``[n]`` the higher node ``j > i`` of a pair task (``None`` for node and graph tasks)."""
+    group: np.ndarray | None = None
+    """``[n]`` group (scene) of the item's window, when the table knows it."""
 
     def index(self, split: str) -> np.ndarray:
         return np.flatnonzero(self.split == split)
 
 
-def task_items(table: LabelTable, task: Task, where: str = "store") -> Items:
-    """Items of ``task``: labelled non-robot nodes (node tasks) or labelled windows (graph tasks)."""
+def task_items(table: LabelTable, task: Task, where: str = "store", check_splits: bool = True) -> Items:
+    """Items of ``task``: labelled non-robot nodes (node tasks), labelled windows (graph tasks) or
+    labelled unordered pairs ``i < j`` (pair tasks, any node types).
+
+    ``check_splits``: refuse (:class:`UserError`) a task with no item in one of the store's
+    train/val/test splits (the default protocol needs all three).
+    """
+    node2 = None
     if task.level == "node":
         lab = table.node_labels[task.name]
         keep = (lab >= 0) & (table.agent_tau != table.info.robot_code)
         win = table.agent_window[keep]
-        items = Items(task, win, table.agent_node[keep], lab[keep], table.splits[win])
+        node, y = table.agent_node[keep], lab[keep]
+    elif task.level == "pair":
+        if task.name not in table.pair_labels:
+            raise UserError(f"{where}: the store has no pair label {task.name!r}")
+        p = table.pair_labels[task.name]
+        win, node, node2, y = p.window, p.i, p.j, p.y
     else:
         lab = table.graph_labels[task.name]
-        keep = np.flatnonzero(lab >= 0)
-        items = Items(task, keep, np.full(len(keep), -1), lab[keep], table.splits[keep])
-    for split in ("train", "val", "test"):
-        if not (items.split == split).any():
-            raise UserError(f"{where}: task {task.name!r} has no labelled items in the {split!r} split")
+        win = np.flatnonzero(lab >= 0)
+        node, y = np.full(len(win), -1), lab[win]
+    group = None if table.groups is None else table.groups[win]
+    items = Items(task, win, node, y, table.splits[win], node2=node2, group=group)
+    if not len(items.y):
+        raise UserError(f"{where}: task {task.name!r} has no labelled items")
+    if check_splits:
+        for split in ("train", "val", "test"):
+            if not (items.split == split).any():
+                hint = (" (try --protocol leave-one-group-out)" if table.groups is not None
+                        and len(np.unique(items.group)) > 1 else "")
+                raise UserError(f"{where}: task {task.name!r} has no labelled items in the {split!r} split"
+                                + hint)
     return items

@@ -573,7 +573,7 @@ def focus_weights(families: list[Family], label_mix: dict[str, float]) -> dict[s
     no family can focus on get 0. Counts are assigned modes: a mode that never engages is
     stored as not_consider, so measured not_consider counts run a little higher.
     """
-    from scipy.optimize import nnls  # scipy ships with scikit-learn, a dependency
+    from scipy.optimize import nnls
 
     names = [m for m in ACTIONS if any(g.focus and g.modes.get(m, 0) > 0 for f in families for g in f.groups)]
     if not names:

@@ -41,6 +41,8 @@ class StarsConfig:
     """Consecutive time steps grouped into one edge-Transformer token (1 = the paper)."""
     edge_buckets: int = 4
     """Edge encoder: pairs run in this many groups of similar observed span, each trimmed (exact)."""
+    edge_checkpoint: bool = False
+    """Edge encoder: recompute each Transformer layer in backward instead of storing its activations (same results)."""
     mp_layers: int = 2
     """Message-passing layers (He: 2 in the paper; Ho: not stated)."""
     mp_heads: int = 4
@@ -148,6 +150,9 @@ _PAPER_COMMON = dict(
     d_hidden=256, d_latent=128, edge_layers=3, edge_heads=4, edge_ff=512, patch=1,
     batch_size=32, weight_decay=1e-4, grad_clip=20.0, patience=20, kl_warmup_epochs=25,
     sampler="adaptive", sampler_warmup=20, sampler_ramp=100, sampler_max_mix=0.75,
+    # not a hyper-parameter: the same numbers for several times less activation memory, which
+    # is what lets batch 32 of the full-width edge Transformer fit (docs/model.md, "Memory")
+    edge_checkpoint=True,
 )
 
 PRESETS: dict[str, dict] = {

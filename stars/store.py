@@ -264,7 +264,9 @@ def write_store(
                 "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
             }
             if dv:
-                cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,), _ROW_CHUNK["agent"])
+                # about 1 MB per chunk: a random read decompresses one chunk, not 4096 x d_v floats
+                cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,),
+                                        max(16, min(_ROW_CHUNK["agent"], (1 << 20) // (4 * dv))))
             if kn:
                 cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
             if kp:
@@ -411,7 +413,9 @@ class Store:
         if not self.path.exists():
             raise UserError(f"{self.path}: file not found")
         try:
-            self._h5 = h5py.File(self.path, "r", rdcc_nbytes=8 << 20)
+            # a chunk cache larger than any one chunk (node attributes: 4096 x 592 floats = 9.7 MB),
+            # or every read of a window decompresses its chunks again
+            self._h5 = h5py.File(self.path, "r", rdcc_nbytes=64 << 20, rdcc_nslots=40009)
         except OSError as e:
             msg = str(e)
             why = "truncated file" if "truncated" in msg else "not a readable HDF5 file"

@@ -22,6 +22,11 @@ The run folder (docs/architecture.md):
 
 ``--resume`` continues from ``last.pt``; because the batch order of an epoch is a function of
 (seed, epoch) and every RNG state is restored, the result equals the uninterrupted run.
+
+Under ``torchrun`` (``WORLD_SIZE`` > 1, see :mod:`stars.distributed`) the model is wrapped in
+DistributedDataParallel: every rank draws the same epoch batch list and trains on its strided
+shard (equal lengths, remainder dropped), losses are summed over ranks, rank 0 alone writes the
+run folder and prints. With one process nothing of this runs and the bytes are as before.
 """
 
 from __future__ import annotations
@@ -323,20 +328,140 @@ def _mean_losses(sums: dict, n: int) -> dict:
     return {k: v / max(n, 1) for k, v in sums.items()}
 
 
+def _loss_keys(model) -> list[str]:
+    return ["total", "node", "edge", "kl"] + [f"edge/{r}" for r in getattr(model, "relation_names", ())]
+
+
+def _reduce_losses(sums: dict, n: int, keys: list[str]) -> tuple[dict, int]:
+    """Sums of loss terms and batch count over all ranks (identity with one process).
+
+    A term keeps the single-process meaning: absent if no rank saw it (e.g. a relation missing
+    from every batch), else its sum over every batch of every rank.
+    """
+    from stars import distributed
+
+    if not distributed.current().enabled:
+        return sums, n
+    unknown = set(sums) - set(keys)
+    if unknown:  # every rank must reduce the same vector
+        raise RuntimeError(f"loss terms {sorted(unknown)} not in {keys}")
+    vec = [sums.get(k, 0.0) for k in keys] + [float(k in sums) for k in keys] + [float(n)]
+    red = distributed.all_reduce_sum(vec)
+    m = len(keys)
+    return {k: float(red[i]) for i, k in enumerate(keys) if red[m + i] > 0}, int(round(red[-1]))
+
+
+def _epoch_batches(data, epoch: int, shuffle: bool, drop_remainder: bool):
+    """``(iterator of batches, count)`` of this rank for the epoch; ``count`` is ``None`` with
+    one process (then ``data.batches`` runs as it always did)."""
+    from stars import distributed
+
+    ctx = distributed.current()
+    if not ctx.enabled:
+        return data.batches(epoch, shuffle), None
+    if hasattr(data, "draw") and hasattr(data, "make"):  # StoreData: collate only this rank's
+        mine = distributed.shard(data.draw(epoch, shuffle), ctx.rank, ctx.world_size, drop_remainder)
+        return (data.make(items) for items in mine), len(mine)
+    mine = distributed.shard(list(data.batches(epoch, shuffle)), ctx.rank, ctx.world_size, drop_remainder)
+    return iter(mine), len(mine)
+
+
 def evaluate_loss(model, data, beta: float, device, config: StarsConfig) -> dict:
-    """Mean losses over ``data``'s batches (eval mode, ``z = mu``)."""
+    """Mean losses over ``data``'s batches (eval mode, ``z = mu``).
+
+    Under DDP each rank evaluates a disjoint strided share of the batches (nothing dropped: no
+    collective runs per batch) and the sums and counts are summed over ranks, so every rank
+    gets the same value, equal to the single-process one up to float summation order.
+    """
     import torch
 
     model.eval()
     sums, n = defaultdict(float), 0
+    batches, _ = _epoch_batches(data, 0, False, drop_remainder=False)
     with torch.no_grad(), _autocast(device, config):
-        for batch in data.batches(0, shuffle=False):
+        for batch in batches:
             batch = to_device(batch, device)
             out = model(batch)
             for k, v in model.loss(out, batch, beta).items():
                 sums[k] += float(v)
             n += 1
+    sums, n = _reduce_losses(sums, n, _loss_keys(model))
     return _mean_losses(sums, n)
+
+
+def _objective(model):
+    """``model`` and its loss in one module, the module DDP wraps.
+
+    DDP's ``find_unused_parameters`` traces the autograd graph from the forward's outputs; the
+    model's own output dict holds tensors the loss may ignore (``node_recon`` when no node of
+    the batch has attributes, ``attention``, ``h``), whose parameters would be marked used and
+    then never receive a gradient. Returning the loss terms makes the trace exact.
+    """
+    from torch import nn
+
+    class Objective(nn.Module):
+        def __init__(self, model):
+            super().__init__()
+            self.model = model
+
+        def forward(self, batch, generator, beta):
+            return self.model.loss(self.model(batch, generator=generator), batch, beta)
+
+    return Objective(model)
+
+
+def wrap_ddp(model, device):
+    """DDP around ``model``'s objective, or ``None`` with one process.
+
+    ``find_unused_parameters=True``: He batches hold one dataset, so that dataset's edge encoder,
+    input projections and decoders are used and the others' are not, and a batch without
+    attributed nodes leaves the node decoder unused; which parameters a step uses changes from
+    step to step and from rank to rank. DDP then marks the unused ones ready (zero gradient
+    when another rank used them, untouched ``None`` when no rank did, so AdamW skips them as it
+    does in one process). ``static_graph`` does not apply (the graph changes per batch) and
+    dummy zero-weight uses of every module would cost a forward of every dataset's encoder.
+    The extra cost is one traversal of the autograd graph per step.
+    """
+    from torch.nn.parallel import DistributedDataParallel
+
+    from stars import distributed
+
+    if not distributed.current().enabled:
+        return None
+    return DistributedDataParallel(_objective(model), device_ids=[device.index] if device.type == "cuda" else None,
+                                   find_unused_parameters=True)
+
+
+def train_step(model, opt, grad_scaler, batch, beta: float, gen, config: StarsConfig, device, ddp=None) -> dict:
+    """One optimizer step on ``batch`` (already on ``device``); returns the loss terms.
+
+    ``ddp``: the :func:`wrap_ddp` wrapper under DDP (its backward averages the gradients over
+    ranks before clipping, so every rank clips and steps identically), ``None`` otherwise.
+    """
+    import torch
+
+    with _autocast(device, config):
+        if ddp is None:
+            out = model(batch, generator=gen)
+            losses = model.loss(out, batch, beta)
+        else:
+            losses = ddp(batch, gen, beta)
+    opt.zero_grad(set_to_none=True)
+    grad_scaler.scale(losses["total"]).backward()
+    grad_scaler.unscale_(opt)
+    torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+    grad_scaler.step(opt)
+    grad_scaler.update()
+    return losses
+
+
+def _rng_states(device) -> dict:
+    import torch
+
+    out = {"rng_cpu": torch.get_rng_state()}
+    if device.type == "cuda":
+        out["rng_cuda"] = torch.cuda.get_rng_state(device)
+    return out
 
 
 def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: int = 0,
@@ -345,14 +470,20 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
 
     ``train_data`` / ``val_data``: objects with ``batches(epoch, shuffle=True)`` and
     ``len()`` (e.g. :class:`StoreData`). Returns the final state summary.
-    Must be called with the torch RNG already seeded (``pretrain`` does it in a forked RNG).
+    Must be called with the torch RNG already seeded (``pretrain`` does it in a forked RNG;
+    under DDP each rank with ``stars.distributed.rank_seed(seed, rank)``). Under DDP (an
+    initialised process group) every rank calls it; rank 0 alone writes ``run_dir``.
     """
     import torch
     from tqdm import tqdm
 
+    from stars import distributed
     from stars.model import beta_at
 
-    device = device or resolve_device("auto")
+    ctx = distributed.current()
+    if device is None:
+        device = distributed.rank_device("auto", ctx) if ctx.enabled else resolve_device("auto")
+    progress = progress and ctx.is_main
     epochs = config.epochs if epochs is None else int(epochs)
     ckpt_dir = run_dir / CHECKPOINTS
     last_path, best_path, metrics_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt", run_dir / "metrics.jsonl"
@@ -360,7 +491,7 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
     opt = torch.optim.AdamW(param_groups(model, config.weight_decay), lr=config.lr)
     use_scaler = device.type == "cuda" and config.amp
     grad_scaler = torch.amp.GradScaler("cuda", enabled=use_scaler)
-    gen = torch.Generator(device=device).manual_seed(int(seed))
+    gen = torch.Generator(device=device).manual_seed(distributed.rank_seed(seed, ctx.rank))
     start, best_val, bad, stopped = 0, math.inf, 0, False
     if resume and last_path.exists():
         state = torch.load(last_path, map_location="cpu", weights_only=True)
@@ -369,11 +500,30 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
         grad_scaler.load_state_dict(state["grad_scaler"])
         start = int(state["epoch"]) + 1
         best_val, bad, stopped = float(state["best_val"]), int(state["bad_epochs"]), bool(state["stopped"])
-        torch.set_rng_state(state["rng_cpu"])
-        if device.type == "cuda" and "rng_cuda" in state:
-            torch.cuda.set_rng_state(state["rng_cuda"], device)
-        gen.set_state(state["gen"].to(gen.get_state().device))
+        rng = state
+        saved_world = int(state["world_size"]) if "world_size" in state else 1
+        if ctx.enabled and saved_world == ctx.world_size:
+            # clone: a row is a view at an offset, and the RNG setters read the whole storage
+            rng = {k: state[f"{k}_ranks"][ctx.rank].clone() for k in ("rng_cpu", "gen", "rng_cuda")
+                   if f"{k}_ranks" in state}
+        elif saved_world != ctx.world_size:
+            # Another process count shards the epochs differently anyway: rank 0 continues the
+            # saved streams, the others start fresh ones derived from (seed, rank, epoch).
+            if ctx.is_main:
+                print(f"--resume: {last_path} was written by {saved_world} process(es), now "
+                      f"{ctx.world_size}: the run continues but will not equal an uninterrupted one",
+                      file=sys.stderr)
+            if not ctx.is_main:
+                fresh = distributed.rank_seed(seed + 1_000_003 * start, ctx.rank)
+                torch.manual_seed(fresh)
+                rng = {"gen": torch.Generator(device=device).manual_seed(fresh).get_state()}
+        if "rng_cpu" in rng:
+            torch.set_rng_state(rng["rng_cpu"])
+        if device.type == "cuda" and "rng_cuda" in rng:
+            torch.cuda.set_rng_state(rng["rng_cuda"], device)
+        gen.set_state(rng["gen"].to(gen.get_state().device))
     metrics = [m for m in _read_metrics(metrics_path) if m["epoch"] < start] if resume else []
+    ddp = wrap_ddp(model, device)  # broadcasts rank 0's parameters and buffers
     t_start = time.time()
     for epoch in range(start, epochs):
         if stopped:
@@ -382,55 +532,67 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
         model.train()
         sums, nb = defaultdict(float), 0
         t0 = time.time()
-        bar = tqdm(train_data.batches(epoch), total=None, desc=f"epoch {epoch + 1}/{epochs}",
+        batches, count = _epoch_batches(train_data, epoch, True, drop_remainder=True)
+        if count == 0:  # the same on every rank: all draw the same list
+            raise UserError(f"fewer training batches than the {ctx.world_size} processes of this launch "
+                            "(use fewer processes or a smaller batch_size)")
+        bar = tqdm(batches, total=count, desc=f"epoch {epoch + 1}/{epochs}",
                    disable=not progress, leave=False, file=sys.stderr)
         for batch in bar:
             batch = to_device(batch, device)
-            with _autocast(device, config):
-                out = model(batch, generator=gen)
-                losses = model.loss(out, batch, beta)
-            opt.zero_grad(set_to_none=True)
-            grad_scaler.scale(losses["total"]).backward()
-            grad_scaler.unscale_(opt)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            grad_scaler.step(opt)
-            grad_scaler.update()
+            losses = train_step(model, opt, grad_scaler, batch, beta, gen, config, device, ddp)
             for k, v in losses.items():
                 sums[k] += float(v.detach())
             nb += 1
             bar.set_postfix(loss=f"{sums['total'] / nb:.4f}")
         if nb == 0:
             raise UserError("no training batch (the training split is empty)")
+        sums, nb = _reduce_losses(sums, nb, _loss_keys(model))
         train_losses = _mean_losses(sums, nb)
         val_losses = evaluate_loss(model, val_data, beta, device, config) if len(val_data) else {}
         src = val_losses or train_losses
         # Monitor the objective at the final KL weight, so the warmup's rising beta does not
         # look like a worsening model to early stopping.
         monitor = src["total"] - beta * src["kl"] + config.beta_max * src["kl"]
-        improved = monitor < best_val
+        improved = monitor < best_val  # the same on every rank: the losses were reduced
         if improved:
             best_val, bad = monitor, 0
-            _atomic_torch_save({"model": model.state_dict(), "epoch": torch.tensor(epoch),
-                                "val": torch.tensor(monitor)}, best_path)
+            if ctx.is_main:
+                _atomic_torch_save({"model": model.state_dict(), "epoch": torch.tensor(epoch),
+                                    "val": torch.tensor(monitor)}, best_path)
         else:
             bad += 1
         stopped = bad >= config.patience
-        metrics.append({"epoch": epoch, "beta": beta, "lr": opt.param_groups[0]["lr"],
-                        "sampler_mix": getattr(train_data, "mix", lambda e: 0.0)(epoch),
-                        "batches": nb, "time": round(time.time() - t0, 3), "train": train_losses,
-                        "val": val_losses, "monitor": monitor, "best": improved})
+        record = {"epoch": epoch, "beta": beta, "lr": opt.param_groups[0]["lr"],
+                  "sampler_mix": getattr(train_data, "mix", lambda e: 0.0)(epoch),
+                  "batches": nb, "time": round(time.time() - t0, 3), "train": train_losses,
+                  "val": val_losses, "monitor": monitor, "best": improved}
+        if ctx.enabled:  # batches: over all ranks; per rank: batches / world_size
+            record["world_size"] = ctx.world_size
+        metrics.append(record)
+        rng = _rng_states(device)
         state = {"model": model.state_dict(), "optimizer": opt.state_dict(),
                  "grad_scaler": grad_scaler.state_dict(), "epoch": torch.tensor(epoch),
                  "best_val": torch.tensor(best_val, dtype=torch.float64), "bad_epochs": torch.tensor(bad),
-                 "stopped": torch.tensor(stopped), "rng_cpu": torch.get_rng_state(), "gen": gen.get_state()}
+                 "stopped": torch.tensor(stopped), "rng_cpu": rng["rng_cpu"], "gen": gen.get_state()}
         if device.type == "cuda":
-            state["rng_cuda"] = torch.cuda.get_rng_state(device)
-        _atomic_torch_save(state, last_path)
-        _atomic_write_text(metrics_path, "".join(json.dumps(m) + "\n" for m in metrics))
+            state["rng_cuda"] = rng["rng_cuda"]
+        if ctx.enabled:
+            # every rank's noise streams, so that --resume continues each of them (a collective:
+            # all ranks take part, rank 0 writes)
+            state["world_size"] = torch.tensor(ctx.world_size)
+            state["rng_cpu_ranks"] = distributed.all_gather(rng["rng_cpu"])
+            state["gen_ranks"] = distributed.all_gather(gen.get_state())
+            if device.type == "cuda":
+                state["rng_cuda_ranks"] = distributed.all_gather(rng["rng_cuda"])
+        if ctx.is_main:
+            _atomic_torch_save(state, last_path)
+            _atomic_write_text(metrics_path, "".join(json.dumps(m) + "\n" for m in metrics))
         if progress:
             v = f" val {val_losses['total']:.4f}" if val_losses else ""
             print(f"epoch {epoch + 1}/{epochs}: train {train_losses['total']:.4f}{v} "
                   f"beta {beta:.3g}{' *' if improved else ''}", file=sys.stderr)
+    distributed.barrier()  # rank 0's files are complete when fit returns on any rank
     return {"best_val": best_val, "stopped": stopped, "epochs_run": len(metrics),
             "seconds": time.time() - t_start}
 
@@ -462,9 +624,25 @@ def pretrain(data_paths, config, out_dir, seed: int = 0, epochs: int | None = No
     ``config``: a preset name or a :class:`StarsConfig`; ``overrides``: field changes.
     With ``resume``, the run continues from ``checkpoints/last.pt`` (its saved configuration
     is used; ``epochs`` may extend it).
+
+    Under ``torchrun`` (``WORLD_SIZE`` > 1 in the environment) every rank calls this: the
+    process group is initialised here unless the caller already did (it then lives until the
+    process exits, see :func:`stars.distributed.setup`); each rank fits the scalers on the same
+    data (identical results), rank 0 alone writes files.
     """
+    from stars import distributed
+
+    ctx, rank_dev, _ = distributed.setup(device)
+    # every rank sees the folder as it was before this call wrote anything
+    distributed.barrier()
+    return _pretrain(data_paths, config, out_dir, seed, epochs, progress and ctx.is_main, overrides,
+                     resume, device if rank_dev is None else rank_dev, ctx)
+
+
+def _pretrain(data_paths, config, out_dir, seed, epochs, progress, overrides, resume, device, ctx) -> Path:
     import torch
 
+    from stars import distributed
     from stars.graph import EdgeScaler
     from stars.model import DatasetSpec, count_parameters
 
@@ -491,23 +669,28 @@ def pretrain(data_paths, config, out_dir, seed: int = 0, epochs: int | None = No
     if len(train_data) == 0:
         raise UserError(f"{', '.join(data_paths)}: no windows in the training split")
     if scaler is None:
+        # every rank fits it (same windows, same order: the same float64 sums, bit for bit)
         scaler = fit_edge_scaler(train_data, progress)
-        out.mkdir(parents=True, exist_ok=True)
-        scaler.save(out / "scaler.json")
-        _atomic_write_text(out / "config.json", cfg.to_json())
-        _atomic_write_text(out / "run.json", json.dumps({
-            "seed": int(seed), "data": [os.path.abspath(p) for p in data_paths],
-            "datasets": [s.to_dict() for s in specs],
-            "infos": [json.loads(s.info.to_json()) for s in stores]}, indent=2))
+        if ctx.is_main:
+            out.mkdir(parents=True, exist_ok=True)
+            scaler.save(out / "scaler.json")
+            _atomic_write_text(out / "config.json", cfg.to_json())
+            _atomic_write_text(out / "run.json", json.dumps({
+                "seed": int(seed), "data": [os.path.abspath(p) for p in data_paths],
+                "datasets": [s.to_dict() for s in specs],
+                "infos": [json.loads(s.info.to_json()) for s in stores]}, indent=2))
     train_data.scaler = scaler
     val_data = StoreData(stores, specs, "val", cfg, scaler=scaler, seed=seed)
-    device_t = resolve_device(device)
+    device_t = device if isinstance(device, torch.device) else resolve_device(device)
     with torch.random.fork_rng(devices=[device_t] if device_t.type == "cuda" else []):
-        torch.manual_seed(int(seed))
+        # the model's initialisation uses `seed` on every rank; dropout noise is per rank
+        torch.manual_seed(distributed.rank_seed(seed, ctx.rank))
         model = build_model(cfg, specs, seed)
         fit_attr_scalers(train_data, model)
         if progress:
-            print(f"{cfg.name}: {count_parameters(model):,} parameters on {device_t}; "
+            per = f" x {ctx.world_size} processes (effective batch {cfg.batch_size * ctx.world_size})" \
+                if ctx.enabled else ""
+            print(f"{cfg.name}: {count_parameters(model):,} parameters on {device_t}{per}; "
                   f"{len(train_data)} train / {len(val_data)} val windows", file=sys.stderr)
         fit(model, cfg, train_data, val_data, out, seed=seed, epochs=epochs, progress=progress,
             resume=resume, device=device_t)
@@ -586,7 +769,12 @@ def run(args) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    from stars.distributed import env_dist
+
+    main_rank = env_dist().is_main
     if args.print_params:
+        if not main_rank:
+            return 0
         cfg = _as_config(args.config, overrides)
         stores = open_stores(args.data)
         model = build_model(cfg, dataset_specs(stores, cfg), args.seed)
@@ -599,6 +787,8 @@ def run(args) -> int:
     out = pretrain(args.data, args.config, args.out, seed=args.seed, epochs=args.epochs,
                    progress=not args.no_progress, overrides=overrides, resume=args.resume,
                    device=args.device)
+    if not main_rank:
+        return 0
     metrics = _read_metrics(out / "metrics.jsonl")
     last = metrics[-1] if metrics else {}
     print(f"wrote {out}: config.json, run.json, scaler.json, checkpoints/best.pt, checkpoints/last.pt, "

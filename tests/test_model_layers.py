@@ -1,6 +1,8 @@
 """Model layers against independent references: PyG's TransformerConv, a per-edge loop of the
 paper's HEAT equations, and the properties any correct masked graph encoder must have."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -233,6 +235,46 @@ def test_edge_encoder_buckets_are_exact():
         five = enc(x, mask)
     torch.testing.assert_close(five, one, rtol=1e-5, atol=1e-6)
     assert (one[~mask.any(1)] == 0).all()
+
+
+def _saved_bytes(module, *inputs) -> int:
+    """Bytes autograd keeps for backward (parameters excluded)."""
+    seen = {}
+
+    def pack(t):
+        seen[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        module(*inputs)
+    params = {p.untyped_storage().data_ptr() for p in module.parameters()}
+    return sum(v for k, v in seen.items() if k not in params)
+
+
+def test_edge_encoder_checkpointing_gives_identical_outputs_and_gradients_with_less_saved():
+    torch.manual_seed(0)
+    plain = TemporalEdgeEncoder(max_steps=12, d_hidden=16, layers=2, heads=2, ff=32, dropout=0.3, buckets=3)
+    ckpt = copy.deepcopy(plain)
+    ckpt.checkpoint = True
+    gen = torch.Generator().manual_seed(2)
+    x = torch.randn(30, 12, 8, generator=gen)
+    mask = torch.rand(30, 12, generator=gen) > 0.3
+    results = []
+    for enc in (plain, ckpt):
+        enc.train()
+        torch.manual_seed(5)  # the same dropout draws: recomputation must replay them
+        y = enc(x, mask)
+        (y ** 2).sum().backward()
+        results.append((y.detach(), [p.grad for p in enc.parameters()]))
+    assert torch.equal(results[0][0], results[1][0])
+    for a, b in zip(results[0][1], results[1][1], strict=True):
+        assert torch.equal(a, b)
+    # only the two layers' inputs are kept: far below the full activations
+    assert _saved_bytes(ckpt, x, mask) * 5 < _saved_bytes(plain, x, mask)
+    with torch.no_grad():  # inference never recomputes
+        ckpt.eval()
+        plain.eval()
+        assert torch.equal(ckpt(x, mask), plain(x, mask))
 
 
 def test_loss_matches_hand_computation_and_sampling_is_seeded():

@@ -6,6 +6,10 @@ mask, and masked mean pooling to ``d_hidden``. It dominates the model's cost, so
 valid directed pairs only, packed (``[E, T, 8]``, never the padded ``B x N x N``), and runs
 pairs in a few buckets of similar observed span, each trimmed to the tokens its pairs observe.
 
+``checkpoint=True`` keeps only each layer's input for backward and recomputes the layer there
+(``torch.utils.checkpoint``, dropout masks replayed from the saved RNG state): identical
+outputs and gradients, about a third more edge-encoder compute, several times less memory.
+
 ``patch = p`` groups ``p`` consecutive steps into one token (``8 p`` input values, valid when one
 of its steps is): ``p = 1`` is the paper; ``p > 1`` is a faster variant (attention cost / p^2).
 """
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint as recompute
 
 
 class TemporalEdgeEncoder(nn.Module):
@@ -25,11 +30,14 @@ class TemporalEdgeEncoder(nn.Module):
         patch: steps per token.
         edge_dim: channels per step (8).
         buckets: groups of similar observed span, each cut to its own tokens (1 = one group).
+        checkpoint: recompute each layer in backward rather than store its activations.
     """
 
     def __init__(self, max_steps: int, d_hidden: int, layers: int, heads: int, ff: int,
-                 dropout: float = 0.0, patch: int = 1, edge_dim: int = 8, buckets: int = 4):
+                 dropout: float = 0.0, patch: int = 1, edge_dim: int = 8, buckets: int = 4,
+                 checkpoint: bool = False):
         super().__init__()
+        self.checkpoint = bool(checkpoint)
         self.patch = int(patch)
         self.buckets = int(buckets)
         self.edge_dim = edge_dim
@@ -89,6 +97,11 @@ class TemporalEdgeEncoder(nn.Module):
         # attend to its first token and zero its output.
         attn_mask = tmask.clone()
         attn_mask[:, 0] |= ~any_valid
-        h = self.transformer(h, src_key_padding_mask=~attn_mask)
+        pad = ~attn_mask
+        if self.checkpoint and self.training and torch.is_grad_enabled():
+            for layer in self.transformer.layers:
+                h = recompute(layer, h, None, pad, use_reentrant=False)
+        else:
+            h = self.transformer(h, src_key_padding_mask=pad)
         w = tmask.to(h.dtype).unsqueeze(-1)
         return (h * w).sum(1) / w.sum(1).clamp(min=1.0)

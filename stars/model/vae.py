@@ -89,7 +89,7 @@ class StarsVAE(nn.Module):
         self.packed = True
         edge_enc = lambda t: TemporalEdgeEncoder(  # noqa: E731
             t, c.d_hidden, c.edge_layers, c.edge_heads, c.edge_ff, c.dropout, c.patch,
-            buckets=c.edge_buckets)
+            buckets=c.edge_buckets, checkpoint=c.edge_checkpoint)
         if c.variant == "ho":
             self.num_steps = {d.name: c.num_steps for d in datasets}
             self.node_attr_dim = max(d.node_attr_dim for d in datasets)
