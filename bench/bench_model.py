@@ -4,9 +4,13 @@ For each configuration and size (N agents x T steps) it measures, for our model 
 reference:
 
 - training throughput (graphs/s: forward + backward + AdamW step on batches of B graphs),
-- peak memory during training (CUDA: ``max_memory_allocated``; CPU: peak RSS above the resident
-  size at the start, the kernel's high-water mark reset first, each case in a fresh subprocess
-  so peaks do not mix), and the bytes autograd saves for
+- peak memory of the timed training steps above the state after a warm-up step (parameters,
+  gradients, AdamW state, the batch), i.e. what a step needs: CUDA ``max_memory_allocated`` minus
+  ``memory_allocated`` at the reset (the absolute peak is printed too); CPU: peak RSS above the
+  resident size, the kernel's high-water mark reset first, each case in a fresh subprocess, and
+  torch's own allocation peak over one step from the profiler (RSS also holds what glibc keeps
+  of freed blocks; ``MALLOC_MMAP_THRESHOLD_=65536`` makes the two agree, at a cost in speed),
+  and the bytes autograd saves for
   backward in one training forward (exact on any device),
 - inference time per window (eval, batches of B),
 
@@ -161,19 +165,23 @@ def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    rss0 = rss_reset()
     saved = saved_bytes(model, cfg, batch, gen, amp)
-    step()  # warm-up
+    step()  # warm-up: optimizer state, lazily loaded kernels, allocator pools
     sync()
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
+        base = torch.cuda.memory_allocated()  # parameters, gradients, AdamW state, the batch
+    else:
+        base = rss_reset()
     t0 = time.perf_counter()
     for _ in range(batches):
         step()
     sync()
     train_s = time.perf_counter() - t0
-    peak = (torch.cuda.max_memory_allocated() if device.type == "cuda"
-            else rss_peak() - rss0)
+    # both devices: the growth above the state after a warm-up step, i.e. what the step itself
+    # needs (activations and temporaries); CUDA also reports the absolute peak
+    abs_peak = torch.cuda.max_memory_allocated() if device.type == "cuda" else None
+    peak = (abs_peak if device.type == "cuda" else rss_peak()) - base
     # after the RSS peak is read: the profiler's own event buffers must not count
     alloc = allocated_peak(step) if device.type == "cpu" else int(peak)
     model.eval()
@@ -186,7 +194,7 @@ def measure(model, cfg, batch, bsz, batches: int, device) -> dict:
         sync()
         infer_s = time.perf_counter() - t0
     return {"graphs_per_s": bsz * batches / train_s, "peak_bytes": int(peak), "saved_bytes": saved,
-            "alloc_peak_bytes": alloc,
+            "alloc_peak_bytes": alloc, "abs_peak_bytes": abs_peak,
             "infer_ms_per_window": 1e3 * infer_s / (bsz * batches), "mu": mu.float().cpu()}
 
 
@@ -281,6 +289,7 @@ def worker(args) -> dict:
     res = measure(model, cfg, batch, bsz, args.batches, device)
     res.pop("mu")
     res.update(config=args.config, size=args.size, impl=args.impl, batch_size=bsz,
+               edge_checkpoint=bool(cfg.edge_checkpoint) and args.impl == "ours",
                params=count_parameters(model), pairs=int(len(batch.pair_index)),
                padded_pairs=int(batch.tau.shape[0] * batch.tau.shape[1] ** 2))
     return res
@@ -308,7 +317,8 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--stored", action="store_true",
-                    help="also time ours with edge_checkpoint off (every activation stored)")
+                    help="also time ours with edge_checkpoint off (every activation stored); "
+                         "only for presets that set it (the paper ones)")
     ap.add_argument("--json", default=None, help="also write the results here")
     # internal: one case in a subprocess
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -324,9 +334,12 @@ def main():
         return
     name = torch.cuda.get_device_name() if args.device == "cuda" else f"CPU ({args.threads} thread(s))"
     print(f"device: {name}; torch {torch.__version__}; timed batches: {args.batches}")
-    impls = ["ours"] + (["ours-stored"] if args.stored else []) + ([] if args.no_reference else ["reference"])
     rows = []
     for config in args.configs.split(","):
+        # "ours, stored" differs from "ours" only where the preset recomputes (edge_checkpoint)
+        stored = args.stored and get_config(config).edge_checkpoint
+        impls = (["ours"] + (["ours-stored"] if stored else [])
+                 + ([] if args.no_reference else ["reference"]))
         for size in args.sizes.split(","):
             row = {"config": config, "size": size}
             for impl in impls:
@@ -351,7 +364,10 @@ def main():
 
 def _alloc(res) -> str:
     a = res.get("alloc_peak_bytes")
-    return f", allocated peak {a / 2**20:.1f} MiB" if a and a != res.get("peak_bytes") else ""
+    text = f", allocated peak {a / 2**20:.1f} MiB" if a and a != res.get("peak_bytes") else ""
+    if res.get("abs_peak_bytes"):
+        text += f", absolute peak {res['abs_peak_bytes'] / 2**20:.1f} MiB"
+    return text
 
 
 def print_row(row):
@@ -361,16 +377,21 @@ def print_row(row):
         return
     size = row["size"] if not row["size"].startswith("store:") else Path(row["size"][6:]).name
     line = (f"{row['config']:9s} N x T={size:6s} B={o['batch_size']:3d} params={o['params']:>10,} "
-            f"pairs {o.get('pairs', 0)}/{o.get('padded_pairs', 0)} | ours: "
+            f"pairs {o.get('pairs', 0)}/{o.get('padded_pairs', 0)} | ours"
+            f"{' (edge_checkpoint)' if o.get('edge_checkpoint') else ''}: "
             f"{o['graphs_per_s']:8.3g} graphs/s, peak {o['peak_bytes'] / 2**20:8.1f} MiB "
             f"(saved for backward {o['saved_bytes'] / 2**20:7.1f} MiB{_alloc(o)}), "
             f"{o['infer_ms_per_window']:7.2f} ms/window")
     st = row.get("ours-stored")
     if st:
         line += (f" | ours, activations stored: {st['graphs_per_s']:8.3g} graphs/s, "
-                 f"peak {st['peak_bytes'] / 2**20:8.1f} MiB{_alloc(st)}")
+                 f"peak {st['peak_bytes'] / 2**20:8.1f} MiB (saved {st['saved_bytes'] / 2**20:7.1f} MiB"
+                 f"{_alloc(st)}) | recomputing: speed x{o['graphs_per_s'] / st['graphs_per_s']:.2f}, "
+                 f"peak x{max(st['peak_bytes'], 1) / max(o['peak_bytes'], 1):.2f} less")
+        if st.get("alloc_peak_bytes") and o.get("alloc_peak_bytes"):
+            line += f", allocated x{st['alloc_peak_bytes'] / o['alloc_peak_bytes']:.2f} less"
         if r:
-            line += f" (x{max(r['peak_bytes'], 1) / max(st['peak_bytes'], 1):.2f} less than the reference)"
+            line += f"; stored vs the reference: peak x{max(r['peak_bytes'], 1) / max(st['peak_bytes'], 1):.2f} less"
     if r:
         line += (f" | reference: {r['graphs_per_s']:8.3g} graphs/s, peak {r['peak_bytes'] / 2**20:8.1f} MiB "
                  f"(saved {r['saved_bytes'] / 2**20:7.1f} MiB{_alloc(r)}), "

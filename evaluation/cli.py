@@ -31,7 +31,8 @@ def add_arguments(parser):
     parser.add_argument("--experiment", default=None, metavar="FILE.toml",
                         help="experiment file (TOML or JSON, see docs/evaluation.md)")
     parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
-                        help="label names, optionally NAME:CLASS,CLASS for the macro subset (default: all labels)")
+                        help="label names, optionally NAME:CLASS,CLASS for the macro subset (default: every node and "
+                             "graph label; pair labels such as same_group run only when named)")
     parser.add_argument("--fractions", nargs="+", default=None, metavar="F", help="label fractions in (0, 1]")
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default 10)")
     parser.add_argument("--baseline-seeds", type=int, default=None,

@@ -60,6 +60,13 @@ PROTOCOLS = ("split", "leave-one-group-out")
 """``split``: the store's train/val/test; ``leave-one-group-out``: each group (scene) is the test
 set in turn, the probe trains on the others (see :func:`logo_folds`)."""
 INNER_VAL_STREAM = 0x10C0  # separates the inner validation draw of a fold from other seeds
+LOGO_MIN_MEDIAN_TEST = 20
+"""Leave-one-group-out refuses a task whose median held-out group holds fewer items: with a
+handful of test items a fold's F1 is quantised (one item: macro F1 at most 1/C) and the mean over
+folds says nothing."""
+LOGO_MAX_GROUPS = 50
+"""Leave-one-group-out refuses a task with items in more groups (one probe sweep per group, and
+such stores are generated ones with a group per window: use their split)."""
 
 
 @dataclass
@@ -235,6 +242,9 @@ class Results:
 
     folds: dict[str, list[str]] = field(default_factory=dict)
     """Leave-one-group-out: ``{task: [held-out groups scored]}`` (empty under the store's split)."""
+    oof: dict[tuple, list] = field(default_factory=dict, repr=False)
+    """Leave-one-group-out: ``{(method, task): [(fold data, preds, scores, seeds)]}``, the
+    out-of-fold predictions :meth:`add_pooled` scores at once."""
 
     def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int],
             scores: np.ndarray | None = None):
@@ -248,6 +258,8 @@ class Results:
         if method not in self.methods:
             self.methods.append(method)
         extra = {"fold": td.fold} if td.fold else {}
+        if td.fold:
+            self.oof.setdefault((method, t.name), []).append((td, preds, scores, list(seeds)))
         for name, v in m.items():
             for s, seed in enumerate(seeds):
                 for f, frac in enumerate(self.fractions):
@@ -262,11 +274,38 @@ class Results:
         """Rows ``fold = "mean"``: per method, task, metric, fraction and seed, the mean over the folds."""
         acc: dict[tuple, list[float]] = {}
         for r in self.rows:
-            if r.get("fold", "") not in ("", "mean"):
+            if r.get("fold", "") not in ("", "mean", "pooled"):
                 acc.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r["seed"]), []).append(r["value"])
         for (m, t, k, f, s), v in acc.items():
             self.rows.append(dict(method=m, task=t, metric=k, fraction=f, seed=s,
                                   value=float(np.mean(v)), fold="mean"))
+
+
+    def add_pooled(self):
+        """Rows ``fold = "pooled"``: per method, task and seed, the out-of-fold predictions (and
+        scores) of every held-out group concatenated and scored once.
+
+        Only for a method scored on every fold of the task (with the same seeds); the AP only
+        where every fold has scores.
+        """
+        for (method, task_name), parts in self.oof.items():
+            if [p[0].fold for p in parts] != self.folds.get(task_name, []):
+                continue
+            seeds = parts[0][3]
+            if any(p[3] != seeds for p in parts):
+                continue
+            t = parts[0][0].task
+            y = np.concatenate([p[0].y_test for p in parts])
+            preds = np.concatenate([np.asarray(p[1]) for p in parts], axis=-1)
+            scores = None
+            if t.level == "pair" and all(p[2] is not None for p in parts):
+                scores = np.concatenate([np.asarray(p[2]) for p in parts], axis=-1)
+            m = task_metrics(y, preds, t.classes, t.binary, t.subset, scores=scores)
+            for name, v in m.items():
+                for s, seed in enumerate(seeds):
+                    for f, frac in enumerate(self.fractions):
+                        self.rows.append(dict(method=method, task=task_name, metric=name, fraction=frac,
+                                              seed=int(seed), value=float(v[s, f]), fold="pooled"))
 
 
 class _Progress:
@@ -289,12 +328,18 @@ class _Progress:
 
 # --------------------------------------------------------------------------- methods
 
-def method_name(cfg, run_dir: Path, taken: list[str]) -> str:
-    base = f"STARS-{cfg.variant.capitalize()}"
-    name = base
-    if name in taken:
-        name = f"{base} ({Path(run_dir).name})"
-    return name
+def method_names(configs, run_dirs) -> list[str]:
+    """``STARS-He`` / ``STARS-Ho`` per run; every run of a variant that appears more than once
+    carries its folder name, e.g. ``STARS-Ho (ho-real)`` (never one bare name among them)."""
+    variants = [c.variant for c in configs]
+    names = []
+    for c, r in zip(configs, run_dirs, strict=True):
+        base = f"STARS-{c.variant.capitalize()}"
+        name = f"{base} ({Path(r).name})" if variants.count(c.variant) > 1 else base
+        while name in names:  # two runs in folders of one name
+            name += "'"
+        names.append(name)
+    return names
 
 
 def _features(rows_feats, rows_window, rows_node, rows_tau, robot_code, td: TaskData, mode="full"):
@@ -331,8 +376,9 @@ def prior_scores(y_train: np.ndarray, levels: np.ndarray, num_fractions: int, n_
     return out
 
 
-def logo_folds(items: Items, fractions, seeds, inner_val_fraction: float, where: str = "store"
-               ) -> tuple[list[TaskData], list[str]]:
+def logo_folds(items: Items, fractions, seeds, inner_val_fraction: float, where: str = "store",
+               all_groups=None, min_median_test: int = LOGO_MIN_MEDIAN_TEST,
+               max_groups: int = LOGO_MAX_GROUPS) -> tuple[list[TaskData], list[str]]:
     """Leave-one-group-out folds of a task: each group (scene) with items is the test set in turn.
 
     The probe trains on the other groups' items; a seeded share ``inner_val_fraction`` of their
@@ -340,20 +386,36 @@ def logo_folds(items: Items, fractions, seeds, inner_val_fraction: float, where:
     every seed and method) is the validation set for early stopping. Windows, not items, are
     drawn, so the pairs or nodes of one window are never split between training and validation;
     the test group never enters either. Returns the folds and a note per group that was skipped
-    (a binary task's group without a positive, or training items of one class only).
+    (a binary task's group without a positive, a training side of one window or of one class)
+    and, given ``all_groups`` (every group of the store), one naming the groups without items.
+
+    Refuses (:class:`UserError`) a task whose folds are too small to score: median held-out
+    items per group below ``min_median_test``, or items in more than ``max_groups`` groups.
     """
     if items.group is None:
         raise UserError(f"{where}: leave-one-group-out needs the windows' groups")
-    groups = sorted(np.unique(items.group).tolist())
+    groups, sizes = np.unique(items.group, return_counts=True)
+    groups = groups.tolist()
+    name = items.task.name
     if len(groups) < 2:
-        raise UserError(f"{where}: task {items.task.name!r}: leave-one-group-out needs items in two "
+        raise UserError(f"{where}: task {name!r}: leave-one-group-out needs items in two "
                         f"groups at least; all are in {groups}")
+    med = float(np.median(sizes))
+    if med < min_median_test or len(groups) > max_groups:
+        raise UserError(f"{where}: task {name!r}: leave-one-group-out would hold out {len(groups)} groups "
+                        f"with a median of {med:g} labelled items each (needs at least {min_median_test} "
+                        f"and at most {max_groups} groups): the folds are too small to score; "
+                        "use --protocol split (the store's train/val/test)")
     folds, notes = [], []
+    if all_groups is not None:
+        empty = sorted(set(np.asarray(all_groups).astype(str).tolist()) - set(groups))
+        if empty:
+            notes.append(f"{name}: groups with no labelled item of the task (no fold): {', '.join(empty)}.")
     for k, g in enumerate(groups):
         test = np.flatnonzero(items.group == g)
         rest = np.flatnonzero(items.group != g)
         if items.task.binary and not (items.y[test] == 1).any():
-            notes.append(f"{items.task.name}: group {g!r} not scored (no {items.task.classes[1]!r} item).")
+            notes.append(f"{name}: group {g!r} not scored (no {items.task.classes[1]!r} item).")
             continue
         wins = np.unique(items.window[rest])
         rng = np.random.default_rng(np.random.SeedSequence([INNER_VAL_STREAM, k]))
@@ -361,14 +423,19 @@ def logo_folds(items: Items, fractions, seeds, inner_val_fraction: float, where:
         val_w = wins[rng.permutation(len(wins))[:n_val]]
         is_val = np.isin(items.window[rest], val_w)
         train, val = rest[~is_val], rest[is_val]
-        if len(np.unique(items.y[train])) < 2 or not len(val):
-            notes.append(f"{items.task.name}: group {g!r} not scored (the other groups' training items "
-                         "hold one class only).")
+        why = []
+        if not len(val):
+            why.append(f"the other groups' items lie in {len(wins)} window, none left for the inner "
+                       "validation set")
+        if len(np.unique(items.y[train])) < 2:
+            why.append("the other groups' training items hold one class only")
+        if why:
+            notes.append(f"{name}: group {g!r} not scored ({'; '.join(why)}).")
             continue
         levels = entry_levels(items.y[train], fractions, seeds)
         folds.append(TaskData(items.task, items, train, val, test, levels, len(fractions), fold=g))
     if not folds:
-        raise UserError(f"{where}: task {items.task.name!r}: no group can be held out ({'; '.join(notes)})")
+        raise UserError(f"{where}: task {name!r}: no group can be held out ({'; '.join(notes)})")
     return folds, notes
 
 
@@ -442,7 +509,8 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
     for t in tasks:
         items = task_items(table, t, where=str(exp.data), check_splits=not logo)
         if logo:
-            folds, notes = logo_folds(items, fractions, seeds, exp.inner_val_fraction, where=str(exp.data))
+            folds, notes = logo_folds(items, fractions, seeds, exp.inner_val_fraction, where=str(exp.data),
+                                      all_groups=table.groups)
             tds.extend(folds)
             res.notes.extend(notes)
             res.folds[t.name] = [td.fold for td in folds]
@@ -455,9 +523,23 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
         res.notes.append(
             "Protocol: leave one group (scene) out. Each group with items is the test set in turn; the "
             f"probe trains on the other groups, {exp.inner_val_fraction:g} of their windows (seeded) kept "
-            "for early stopping. Tables show the mean over the held-out groups; the per-group table follows.")
+            "for early stopping. Tables show the mean over the held-out groups (per seed); the per-group "
+            "table follows, with the pooled figure (every group's out-of-fold predictions scored at once).")
+        res.extra["inner_val_fraction"] = float(exp.inner_val_fraction)
+    transfer = {}
+    for name, (_, _, _, infos) in zip(method_names([ld[1] for ld in loaded], run_dirs), loaded, strict=True):
+        trained = [i.name for i in infos]
+        if info.name not in trained:
+            transfer[name] = trained
+            res.notes.append(f"Transfer: {name} was pretrained on {trained} and is probed on dataset "
+                             f"{info.name!r} (allow_transfer).")
+    if transfer:
+        res.extra["transfer"] = {"probed": info.name, "runs": transfer}
     has_pair = any(td.task.level == "pair" for td in tds)
     pair_run_readouts = [r for r in exp.pair_readouts if r in PAIR_RUN_READOUTS]
+    if has_pair and pair_run_readouts and not loaded:
+        res.notes.append(f"Pair readouts {', '.join(pair_run_readouts)}: no run given (--run), so no "
+                         "STARS or random-encoder pair rows; they read a run's latents.")
     if has_pair and exp.pair_class_weight:
         res.notes.append("Pair tasks: the probes use balanced class weights (positives are rare); "
                          "the headline metric is the average precision (AP) of the positive class, "
@@ -489,19 +571,27 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
 
     torch.set_num_threads(int(os.environ.get("STARS_EVAL_THREADS", "1")))
 
-    n_steps = len(tds) * (len(loaded) * (1 + len(exp.ablations) + len(pair_run_readouts))
-                          + len(exp.baselines) + 1) + 1
+    # One step per (method, fold) as the loops below take them; a baseline that does not apply
+    # to a task steps too, so the bar ends at 100%.
+    n_pair = sum(td.task.level == "pair" for td in tds)
+    n_steps = ((len(tds) - n_pair) * len(loaded) * (1 + len(exp.ablations))
+               + n_pair * (len(loaded) * len(pair_run_readouts) + ("raw" in exp.pair_readouts))
+               + len(tds) * len(exp.baselines) + 1)
     bar = _Progress(n_steps, progress)
+    # The latent-space section fits its k-NN on the store's training split and scores it on the
+    # test split; leave-one-group-out has no such split (and a fold's would be one of many).
+    want_plots = exp.latent_plots and not logo
+    if logo and exp.latent_plots and loaded and any(td.task.level == "node" for td in tds):
+        res.notes.append("Latent space (projections, silhouette, k-NN): skipped under leave-one-group-out "
+                         "(it is measured on the store's own train/test split; run with --protocol split).")
     robot = info.robot_code
     plots = []
     try:
         # ---- STARS runs (frozen mu, Eq. 7 readouts, linear probes)
-        names: list[str] = []
         from stars.encode import encode_store
 
-        for r, ld in zip(run_dirs, loaded, strict=True):
-            name = method_name(ld[1], r, names)
-            names.append(name)
+        names = method_names([ld[1] for ld in loaded], run_dirs)
+        for ld, name in zip(loaded, names, strict=True):
             bar.note(f"encode {name}")
             lat = encode_store(ld, exp.data, batch_size=exp.batch_size,
                                with_pairs=has_pair and "pre-mp" in pair_run_readouts)
@@ -509,11 +599,13 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
             for td in tds:
                 if td.task.level == "pair":
                     _pair_methods(res, name, lat, td, pair_run_readouts, probe, memo, seeds, bar)
+                    if exp.ablations:
+                        node_or_graph(td, "Ablations (" + ", ".join(f"{a} only" for a in exp.ablations) + ")")
                     continue
                 x = memo(td, (name, "full"), _features, lat.mu, lat.window, lat.node, lat.tau, robot, td)
                 res.add_probe(name, td, probe(x, td), seeds)
                 bar.step(f"{name} {td.task.name}")
-                if exp.latent_plots and td.task.level == "node" and td.task.name not in plotted:
+                if want_plots and td.task.level == "node" and td.task.name not in plotted:
                     plotted.add(td.task.name)
                     plots.append((name, td, lat))
                 for ab in exp.ablations:
@@ -557,6 +649,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                 rw = raw_rows_cached() if any(t.task.level != "pair" for t in tds) else None
                 for td in tds:
                     if not node_or_graph(td, "MLP (raw)"):
+                        bar.step("MLP: node and graph tasks only")
                         continue
                     x = memo(td, ("mlp",), _features, rw.feats, rw.window, rw.node, rw.tau, robot, td)
                     p = mlp_sweep(x[td.train], td.y_train, td.levels[:k_costly], F, x[td.val], td.y_val,
@@ -567,6 +660,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                 rw = raw_rows_cached() if any(t.task.level != "pair" for t in tds) else None
                 for td in tds:
                     if not node_or_graph(td, "Linear (raw)"):
+                        bar.step("linear raw: node and graph tasks only")
                         continue
                     x = memo(td, ("raw-linear",), _features, rw.feats, rw.window, rw.node, rw.tau, robot, td)
                     res.add_probe("Linear (raw)", td, probe(x, td), seeds)
@@ -587,11 +681,14 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
             elif b == "autoencoder":
                 if not any(t.task.level != "pair" for t in tds):
                     node_or_graph(tds[0], "Autoencoder (no graph)")
+                    for _ in tds:
+                        bar.step("autoencoder: node and graph tasks only")
                     continue
                 rw = raw_rows_cached()
                 codes = _autoencoder_codes(exp, loaded, run_dirs, store, rw, seeds[0], bar)
                 for td in tds:
                     if not node_or_graph(td, "Autoencoder (no graph)"):
+                        bar.step("autoencoder: node and graph tasks only")
                         continue
                     x = memo(td, ("ae",), _features, codes, rw.window, rw.node, rw.tau, robot, td)
                     res.add_probe("Autoencoder (no graph)", td, probe(x, td), seeds)
@@ -602,13 +699,12 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                     for _ in tds:
                         bar.step("random encoder skipped")
                     continue
-                for r, ld in zip(run_dirs, loaded, strict=True):
+                for r, ld, name in zip(run_dirs, loaded, names, strict=True):
                     rnd = _random_encoder(ld, r, seeds[0])
                     lat = encode_store(rnd, exp.data, batch_size=exp.batch_size,
                                        with_pairs=has_pair and "pre-mp" in pair_run_readouts)
-                    label = f"Random encoder ({ld[1].variant.capitalize()})"
-                    if label in res.methods or any(m.startswith(label + " ") for m in res.methods):
-                        label = f"{label[:-1]}, {r.name})"
+                    # "STARS-Ho (ho-real)" -> "Random encoder (Ho, ho-real)"
+                    label = "Random encoder (" + name[len("STARS-"):].replace(" (", ", ").rstrip(")") + ")"
                     plotted = set()
                     for td in tds:
                         if td.task.level == "pair":
@@ -616,7 +712,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
                             continue
                         x = memo(td, (label,), _features, lat.mu, lat.window, lat.node, lat.tau, robot, td)
                         res.add_probe(label, td, probe(x, td), seeds)
-                        if exp.latent_plots and td.task.level == "node" and td.task.name not in plotted:
+                        if want_plots and td.task.level == "node" and td.task.name not in plotted:
                             plotted.add(td.task.name)
                             plots.append((label, td, lat))
                 for _ in tds:
@@ -643,6 +739,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
 
                 for td in tds:
                     if not node_or_graph(td, "Supervised"):
+                        bar.step("supervised: node and graph tasks only")
                         continue
                     p, label, note = supervised_sweep(exp, loaded, run_dirs, td, seeds[:k_costly], fractions)
                     if p is not None:
@@ -670,6 +767,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
         bar.close()
         store.close()
     if logo:
+        res.add_pooled()
         res.add_fold_means()
     res.extra["counts"] = {td.task.name: {"train": int(len(td.train)), "val": int(len(td.val)),
                                           "test": int(len(td.test)),

@@ -5,9 +5,10 @@ an interrupted evaluation leaves the previous report untouched. ``results.csv`` 
 ``results.json`` hold no timings or paths of temporary files: the same experiment and seeds give
 byte-identical files.
 
-Under leave-one-group-out every row also names its ``fold`` (the held-out group, or ``mean``:
-the mean over the folds per seed); the main tables and plots show the ``mean`` rows and a
-per-group table follows them.
+Under leave-one-group-out every row also names its ``fold``: the held-out group, ``mean`` (the
+mean over the folds per seed: the headline) or ``pooled`` (every group's out-of-fold predictions
+concatenated per seed and scored once); the main tables and plots show the ``mean`` rows and a
+per-group table (with the mean and the pooled figure) follows them.
 """
 
 from __future__ import annotations
@@ -103,24 +104,37 @@ def headline_table(res: Results, task, summary) -> str:
     return "\n".join(lines)
 
 
+TRANSPOSE_GROUPS = 8
+"""Per-group tables with more held-out groups list the groups as rows (methods as columns)."""
+
+
 def fold_table(res: Results, task, summary, fraction: float) -> str:
-    """Leave-one-group-out: method x held-out group at one fraction (pair tasks: ``F1 / AP``), and the mean."""
+    """Leave-one-group-out: method x held-out group at one fraction (pair tasks: ``F1 / AP``),
+    then the mean over the groups and the pooled figure; groups as rows when there are more than
+    ``TRANSPOSE_GROUPS``."""
     folds = res.folds.get(task.name, [])
     pair = task.headline == "ap"
     metrics = ["f1", "ap"] if pair else [task.headline]
-    looks = {f: _lookup(summary, f) for f in [*folds, "mean"]}
+    looks = {f: _lookup(summary, f) for f in [*folds, "mean", "pooled"]}
+    methods = [m for m in res.methods if (m, task.name, metrics[0], fraction) in looks["mean"]]
+
+    def cell(m, g):
+        s = [looks[g].get((m, task.name, k, fraction)) for k in metrics]
+        return " / ".join("-" if x is None else f"{x['mean']:.3f}" for x in s)
+
     unit = " F1 / AP" if pair else ""
+    if len(folds) > TRANSPOSE_GROUPS:
+        lines = [f"| Held-out group{unit} | " + " | ".join(_md(m) for m in methods) + " |",
+                 "|---|" + "---|" * len(methods)]
+        for g in [*folds, "mean", "pooled"]:
+            label = {"mean": "**mean**", "pooled": "**pooled**"}.get(g, g)
+            lines.append(f"| {label} | " + " | ".join(cell(m, g) for m in methods) + " |")
+        return "\n".join(lines)
     lines = ["| Method | " + " | ".join(f"{g}{unit}" for g in folds)
-             + (" | mean F1 | mean AP |" if pair else " | mean |"),
-             "|---|" + "---|" * (len(folds) + len(metrics))]
-    for m in res.methods:
-        if (m, task.name, metrics[0], fraction) not in looks["mean"]:
-            continue
-        cells = []
-        for g in folds:
-            s = [looks[g].get((m, task.name, k, fraction)) for k in metrics]
-            cells.append(" / ".join("-" if x is None else f"{x['mean']:.3f}" for x in s))
-        cells += [f"{looks['mean'][(m, task.name, k, fraction)]['mean']:.3f}" for k in metrics]
+             + f" | mean{unit} | pooled{unit} |",
+             "|---|" + "---|" * (len(folds) + 2)]
+    for m in methods:
+        cells = [cell(m, g) for g in [*folds, "mean", "pooled"]]
         lines.append(f"| {_md(m)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -180,13 +194,24 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
 
 def render_markdown(res: Results, summary, title: str, command: str, config: dict,
                     data_desc: str, elapsed: float | None) -> str:
+    logo = res.extra.get("protocol") == "leave-one-group-out"
+    if logo:
+        stopping = (f"early stopping on an inner validation share ({res.extra.get('inner_val_fraction', 0.15):g}, "
+                    "seeded) of the training groups' windows; leave one group out: every number in the "
+                    "main tables is the mean over the held-out groups")
+    else:
+        stopping = "early stopping on the validation split"
     parts = [f"# Evaluation: {title}", "",
-             f"Probed store: {data_desc}", "",
-             "Frozen representations, one linear probe per task on standardised readouts "
-             "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
-             "named in the method), early stopping on the "
-             "validation split; nested stratified label subsets shared by every method of a seed. "
-             "Mean ± std over seeds; best mean per column in bold.", ""]
+             f"Probed store: {data_desc}", ""]
+    tr = res.extra.get("transfer")
+    if tr:
+        parts += [f"**Transfer (allow_transfer):** probed on dataset {tr['probed']!r}; "
+                  + "; ".join(f"{_md(m)} was pretrained on {', '.join(map(repr, d))}" for m, d in tr["runs"].items())
+                  + ".", ""]
+    parts += ["Frozen representations, one linear probe per task on standardised readouts "
+              "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
+              f"named in the method), {stopping}; nested stratified label subsets shared by every "
+              "method of a seed. Mean ± std over seeds; best mean per column in bold.", ""]
     counts = res.extra.get("counts", {})
     fold_counts = res.extra.get("fold_counts", {})
     for task in res.tasks:
@@ -205,7 +230,9 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
                       f"group: {desc}.", ""]
         parts += [headline_table(res, task, summary), ""]
         if res.folds.get(task.name):
-            parts += [f"Per held-out group at {_pct(res.fractions[-1])} of the labels:", "",
+            parts += [f"Per held-out group at {_pct(res.fractions[-1])} of the labels (mean: over the "
+                      "groups, the headline; pooled: every group's out-of-fold predictions scored at once; "
+                      "mean over seeds):", "",
                       fold_table(res, task, summary, res.fractions[-1]), ""]
         parts += [f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
                   f"Per class at {_pct(res.fractions[-1])} of the labels:", "",

@@ -45,7 +45,37 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     return parser, subparsers
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` and atomic writer cleans up."""
+
+
+def _sigterm_as_exception():
+    """Install a SIGTERM handler for this process; returns the previous one (or None)."""
+    import os
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return None  # someone (a launcher, a test harness) already decided
+    pid = os.getpid()
+
+    def handler(signum, frame):
+        if os.getpid() != pid:  # a forked worker: die as it would have
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            os.kill(os.getpid(), signal.SIGTERM)
+            return
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not interrupt the cleanup
+        raise Terminated()
+
+    signal.signal(signal.SIGTERM, handler)
+    return signal.SIG_DFL
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     from stars.errors import UserError
 
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -67,20 +97,38 @@ def main(argv: list[str] | None = None) -> int:
     if args.verb is None:
         parser.print_help()
         return 0
+    import os
+
+    world = int(os.environ.get("WORLD_SIZE", "1") or 1)
+    # under torchrun every rank meets the same user error: one of them says it
+    say = int(os.environ.get("RANK", "0") or 0) == 0
+    if world > 1 and args.verb != "pretrain":
+        if say:
+            print(f"stars {args.verb}: error: only `pretrain` runs under torchrun (WORLD_SIZE={world}); "
+                  f"run `stars {args.verb}` as one process", file=sys.stderr)
+        return 2
+    previous = _sigterm_as_exception()
     try:
         rc = module.run(args)
     except UserError as e:
-        print(f"stars {args.verb}: error: {e}", file=sys.stderr)
+        if say:
+            print(f"stars {args.verb}: error: {e}", file=sys.stderr)
         return 2
+    except Terminated:
+        if say:
+            print(f"stars {args.verb}: terminated; no partial output was kept", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print(f"stars {args.verb}: interrupted; no partial output was kept", file=sys.stderr)
+        if say:
+            print(f"stars {args.verb}: interrupted; no partial output was kept", file=sys.stderr)
         return 130
     except BrokenPipeError:
         # `stars info X.h5 | head`: the reader left; say nothing more and exit quietly.
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return int(rc or 0)
 
 

@@ -586,8 +586,11 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
             if device.type == "cuda":
                 state["rng_cuda_ranks"] = distributed.all_gather(rng["rng_cuda"])
         if ctx.is_main:
-            _atomic_torch_save(state, last_path)
+            # the log first: a run killed between the two writes resumes from the previous
+            # last.pt and rewrites this epoch's line (lines past the checkpoint are dropped),
+            # where the other order would lose the line for good
             _atomic_write_text(metrics_path, "".join(json.dumps(m) + "\n" for m in metrics))
+            _atomic_torch_save(state, last_path)
         if progress:
             v = f" val {val_losses['total']:.4f}" if val_losses else ""
             print(f"epoch {epoch + 1}/{epochs}: train {train_losses['total']:.4f}{v} "

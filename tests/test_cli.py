@@ -49,3 +49,48 @@ def test_import_stars_stays_light():
 def test_console_script_version():
     out = subprocess.run([sys.executable, "-m", "stars.cli", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.startswith("stars ")
+
+
+def test_sigterm_cleans_up_like_ctrl_c(tmp_path):
+    """SIGTERM (what schedulers and torchrun send) leaves no partial or temporary file."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "stars.cli", "generate", "--out", str(out / "x.h5"), "--count", "2000",
+         "--workers", "1", "--seed", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    # wait for the progress bar: the handler is installed before the verb starts
+    deadline = time.time() + 120
+    os.set_blocking(proc.stderr.fileno(), False)
+    err = b""
+    while time.time() < deadline and b"%" not in err and proc.poll() is None:
+        time.sleep(0.2)
+        err += proc.stderr.read() or b""
+    assert proc.poll() is None, "generate ended before it could be interrupted"
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    os.set_blocking(proc.stderr.fileno(), True)
+    err += proc.stderr.read()
+    assert proc.returncode == 143, err.decode()[-500:]
+    assert b"terminated; no partial output was kept" in err
+    assert b"Traceback" not in err
+    assert list(out.iterdir()) == []
+
+
+def test_verbs_other_than_pretrain_refuse_torchrun(monkeypatch, capsys, tmp_path):
+    from stars.cli import main
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "0")
+    assert main(["generate", "--out", str(tmp_path / "x.h5"), "--count", "2"]) == 2
+    assert "only `pretrain` runs under torchrun" in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
+    monkeypatch.setenv("RANK", "1")  # the other ranks exit 2 too, silently
+    assert main(["generate", "--out", str(tmp_path / "x.h5"), "--count", "2"]) == 2
+    assert capsys.readouterr().err == ""

@@ -157,4 +157,12 @@ def test_experiment_file(tmp_path):
 
     import evaluation
 
-    load_experiment(Path(evaluation.__file__).parent / "experiments" / "synthetic.toml")
+    shipped = sorted((Path(evaluation.__file__).parent / "experiments").glob("*.toml"))
+    assert len(shipped) >= 5  # synthetic, navwareset, sim2real, eth_observed, eth_groups
+    for path in shipped:
+        exp = load_experiment(path)
+        exp.validate(where=str(path))
+        for r in exp.pretrain:  # pretraining presets exist
+            from stars.config import get_config
+
+            get_config(r["config"])

@@ -268,3 +268,24 @@ def test_store_survives_pickling_for_workers(tmp_path):
     st.close()
     clone.close()
     assert os.path.exists(tmp_path / "s.h5")
+
+
+def test_wide_node_attributes_are_chunked_for_random_access(tmp_path):
+    """A random read decompresses one chunk per array: with d_v = 592 (SEAN's robot) a chunk of
+    the usual 4,096 rows would be 9.7 MB, larger than the chunk cache, read again every window."""
+    import dataclasses
+
+    info = dataclasses.replace(INFO, node_attr_dim=592)
+    rng = np.random.default_rng(0)
+    ws = []
+    for w in range(40):
+        s = make_window(rng, w)
+        s.node_attrs = rng.normal(size=(s.num_agents, 592)).astype(np.float32)
+        ws.append(s)
+    write_store(tmp_path / "wide.h5", info, ws)
+    with h5py.File(tmp_path / "wide.h5") as f:
+        ds = f["agent/node_attrs"]
+        assert np.prod(ds.chunks) * ds.dtype.itemsize <= 1 << 20
+    with Store(tmp_path / "wide.h5") as st:
+        for w in (3, 39, 0):
+            np.testing.assert_array_equal(st[w].node_attrs, ws[w].node_attrs)
