@@ -171,8 +171,12 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
     for k, m in enumerate(shown):
         mean = np.array([look[(m, task.name, task.headline, f)]["mean"] for f in res.fractions])
         std = np.array([look[(m, task.name, task.headline, f)]["std"] for f in res.fractions])
-        ax.plot(x, mean, marker="os^D"[k // 10 % 4], linestyle=("-", "--", ":", "-.")[k // 10 % 4], label=m)
-        ax.fill_between(x, mean - std, mean + std, alpha=0.15)
+        # up to 10 methods: tab10; more: tab20's 20 colours, then markers and line styles change
+        palette, n_col = (plt.get_cmap("tab20"), 20) if len(shown) > 10 else (plt.get_cmap("tab10"), 10)
+        colour = palette(k % n_col)
+        ax.plot(x, mean, marker="os^D"[k // n_col % 4], linestyle=("-", "--", ":", "-.")[k // n_col % 4],
+                color=colour, label=m)
+        ax.fill_between(x, mean - std, mean + std, alpha=0.15, color=colour)
     if len(x) > 1:
         ax.set_xscale("log")
     ax.set_xticks(x)
