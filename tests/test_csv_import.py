@@ -190,6 +190,9 @@ def test_native_rate_reproduces_observations(n, t, seed):
     assert len(ws) == 1
     w = ws[0]
     assert w.t0 == 10.0
+    # an agent without a single observation is not in the table, so not in the window
+    keep = seen.any(1)
+    seen, xy, h = seen[keep], xy[keep], h[keep]
     np.testing.assert_array_equal(w.valid, seen)
     np.testing.assert_allclose(w.tracks[..., :2][seen], xy[seen], atol=1e-5)
     np.testing.assert_allclose(np.cos(w.tracks[..., 2][seen] - h[seen]), 1.0, atol=1e-6)
