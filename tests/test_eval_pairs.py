@@ -228,9 +228,10 @@ def test_pair_task_errors_name_task_and_store(pair_store, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
-def test_cli_smoke_leave_one_group_out(pair_store, monkeypatch):
+@pytest.fixture
+def progress_bars(monkeypatch):
+    """The experiment's progress bars, each counting its steps (to check they reach 100%)."""
     import evaluation.experiment as ex
-    from stars.train import pretrain
 
     bars = []
 
@@ -245,6 +246,13 @@ def test_cli_smoke_leave_one_group_out(pair_store, monkeypatch):
             self.steps += 1
 
     monkeypatch.setattr(ex, "_Progress", Counting)
+    return bars
+
+
+def test_cli_smoke_leave_one_group_out(pair_store, progress_bars):
+    from stars.train import pretrain
+
+    bars = progress_bars
     d, path, _ = pair_store
     run = pretrain([str(path)], "tiny-ho", d / "run-ho", epochs=1, progress=False)
     out = d / "rep"
@@ -430,22 +438,8 @@ def test_report_under_leave_one_group_out_says_what_it_did():
     assert "early stopping on the validation split" in md  # no protocol recorded: the store's split
 
 
-def test_pair_readouts_without_a_run_are_noted(pair_store, monkeypatch):
-    import evaluation.experiment as ex
-
-    bars = []
-
-    class Counting(ex._Progress):
-        def __init__(self, total, enabled):
-            super().__init__(total, enabled)
-            self.total, self.steps = total, 0
-            bars.append(self)
-
-        def step(self, what):
-            super().step(what)
-            self.steps += 1
-
-    monkeypatch.setattr(ex, "_Progress", Counting)
+def test_pair_readouts_without_a_run_are_noted(pair_store, progress_bars):
+    bars = progress_bars
     d, path, _ = pair_store
     # the store's split, baselines that skip (no run, pair task, node task): the bar still ends at 100%
     rc = main(["evaluate", "--data", str(path), "--tasks", "same_group", "observed", "--fractions", "1",
