@@ -169,7 +169,8 @@ def run_predictions(args) -> int:
     if args.out:
         import csv
         import io
-        import os
+
+        from stars.io import write_text_atomic
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -182,9 +183,7 @@ def run_predictions(args) -> int:
                            ("predictions_scores.json", json.dumps(rows, indent=1)),
                            ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
                                                      f"```\n{_command_line(args)}\n```\n")):
-            tmp = out / f".{name}.tmp"
-            tmp.write_text(text)
-            os.replace(tmp, out / name)
+            write_text_atomic(out / name, text)
         print(f"wrote {out}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
     return 0
 

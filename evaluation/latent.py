@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stars.io import atomic_path
+
 
 def separation(x: np.ndarray, y: np.ndarray, train: np.ndarray, test: np.ndarray, k: int = 5,
                seed: int = 0, max_points: int = 4000) -> dict[str, float]:
@@ -77,8 +79,7 @@ def plot_projections(x: np.ndarray, y: np.ndarray, classes, title: str, out: Pat
                  f"{stats['k']}-NN accuracy {stats['knn_accuracy']:.3f} (in the full latent space)")
     fig.tight_layout()
     out = Path(out)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(out)
     return out

@@ -94,33 +94,29 @@ def default_tasks(info: DatasetInfo) -> list[Task]:
             + [Task(n, "graph", tuple(v)) for n, v in sorted(info.graph_label_vocabs.items())])
 
 
-def unordered_pairs(num_agents: np.ndarray, ordered: np.ndarray, where: str = "store",
+def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
                     name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Labelled unordered pairs from the labels of every ordered pair ``i != j``.
+    """Labelled unordered pairs from the ``N x N`` pair labels of every window.
 
-    ``num_agents [W]``; ``ordered [sum N(N-1)]`` the labels of the ordered off-diagonal pairs,
-    window by window, row-major (``(0,1), (0,2), ..., (1,0), (1,2), ...``), ``-1`` = none, as
-    ``Store.pair_label_array`` returns them. Returns ``(window, i, j, y)`` with ``i < j``: a
-    pair is labelled when either direction is; both directions labelled and different is a
-    :class:`UserError` (the label must be symmetric).
+    ``num_agents [W]``; ``labels [sum N^2]`` window by window, row-major, ``-1`` = none (the
+    diagonal is ignored), as ``Store.pair_label_array(name, diagonal=True)`` returns them.
+    Returns ``(window, i, j, y)`` with ``i < j``: a pair is labelled when either direction is;
+    both directions labelled and different is a :class:`UserError` (the label must be symmetric).
     """
     n = np.asarray(num_agents, dtype=np.int64)
-    ordered = np.asarray(ordered, dtype=np.int64)
+    labels = np.asarray(labels, dtype=np.int64)
     sizes = n * n
-    if ordered.shape[0] != int((sizes - n).sum()):
-        raise UserError(f"{where}: pair label {name!r} has {ordered.shape[0]} ordered pairs, "
-                        f"expected {int((sizes - n).sum())}")
+    if labels.shape[0] != int(sizes.sum()):
+        raise UserError(f"{where}: pair label {name!r} has {labels.shape[0]} entries, "
+                        f"expected {int(sizes.sum())} (N x N per window)")
     off = np.concatenate([[0], np.cumsum(sizes)])
     win = np.repeat(np.arange(n.size), sizes)
     local = np.arange(int(off[-1])) - off[win]
-    nn = n[win]
-    i, j = local // nn, local % nn
-    full = np.full(int(off[-1]), -1, np.int64)
-    full[i != j] = ordered
+    i, j = local // n[win], local % n[win]
     up = np.flatnonzero(i < j)
     w_u, i_u, j_u = win[up], i[up], j[up]
-    a = full[up]
-    b = full[off[w_u] + j_u * n[w_u] + i_u]  # the same pair, the other direction
+    a = labels[up]
+    b = labels[off[w_u] + j_u * n[w_u] + i_u]  # the same pair, the other direction
     clash = (a >= 0) & (b >= 0) & (a != b)
     if clash.any():
         k = int(np.flatnonzero(clash)[0])
@@ -171,7 +167,7 @@ class LabelTable:
         off = np.concatenate([[0], np.cumsum(n)[:-1]])
         node = np.arange(int(n.sum())) - np.repeat(off, n)
         where = str(store.path)
-        pairs = {k: PairLabels(*unordered_pairs(n, store.pair_label_array(k), where, k))
+        pairs = {k: PairLabels(*unordered_pairs(n, store.pair_label_array(k, diagonal=True), where, k))
                  for k in store.info.pair_label_vocabs if pair_names is None or k in pair_names}
         return cls(info=store.info, splits=np.asarray(store.splits).astype(str), agent_window=w,
                    agent_node=node, agent_tau=store.tau_array(),
@@ -192,9 +188,9 @@ class LabelTable:
               for k in info.graph_label_vocabs}
         pl = {}
         for k in info.pair_label_vocabs:
-            offd = [np.asarray(s.pair_labels.get(k, np.full((s.num_agents, s.num_agents), -1)))
-                    [~np.eye(s.num_agents, dtype=bool)] for s in scenarios]
-            pl[k] = PairLabels(*unordered_pairs(n, np.concatenate(offd) if offd else np.zeros(0, np.int64),
+            full = [np.asarray(s.pair_labels.get(k, np.full((s.num_agents, s.num_agents), -1))).ravel()
+                    for s in scenarios]
+            pl[k] = PairLabels(*unordered_pairs(n, np.concatenate(full) if full else np.zeros(0, np.int64),
                                                 "scenarios", k))
         return cls(info=info, splits=np.asarray(splits).astype(str), agent_window=w, agent_node=node,
                    agent_tau=tau, node_labels=nl, graph_labels=gl, pair_labels=pl,

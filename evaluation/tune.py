@@ -7,12 +7,11 @@ objective is that probe's validation cross-entropy. Needs ``pip install stars-so
 
 from __future__ import annotations
 
-import json
-import os
 import sys
 from pathlib import Path
 
 from stars.errors import UserError
+from stars.io import write_json_atomic
 
 SPACE = {
     "lr": ("log", 1e-4, 3e-3),
@@ -106,9 +105,7 @@ def run(args) -> int:
     study.optimize(objective, n_trials=args.trials)
     best = {"value": study.best_value, "params": study.best_params, "trial": study.best_trial.number,
             "config": args.config, "data": args.data, "task": args.task}
-    tmp = out / ".best.json.tmp"
-    tmp.write_text(json.dumps(best, indent=2))
-    os.replace(tmp, out / "best.json")
+    write_json_atomic(out / "best.json", best, indent=2)
     print(f"wrote {out}/best.json (best probe val loss {study.best_value:.4f}, trial {study.best_trial.number})",
           file=sys.stdout)
     return 0

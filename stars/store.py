@@ -587,16 +587,18 @@ class Store:
         present = np.repeat(self._has_node[:, k], self.num_agents)
         return np.where(present, lab, -1)
 
-    def pair_label_array(self, name: str) -> np.ndarray:
-        """Pair label ``name`` of every ordered pair ``i != j`` of every window (-1 = none)."""
+    def pair_label_array(self, name: str, diagonal: bool = False) -> np.ndarray:
+        """Pair label ``name`` of every ordered pair ``i != j`` of every window (-1 = none),
+        window by window, row-major; ``diagonal=True``: all ``N x N`` entries, ``i == j`` too."""
         k = self._pair_names.index(name)
         lab = self._file()["pair/labels"][:, k].astype(np.int64)
         sizes = self.num_agents * self.num_agents
-        present = np.repeat(self._has_pair[:, k], sizes)
+        lab = np.where(np.repeat(self._has_pair[:, k], sizes), lab, -1)
+        if diagonal:
+            return lab
         local = np.arange(lab.size) - np.repeat(self._pair_off[:-1], sizes)
         n = np.repeat(self.num_agents, sizes)
-        off_diag = (local // n) != (local % n)
-        return np.where(present, lab, -1)[off_diag]
+        return lab[(local // n) != (local % n)]
 
     def tau_array(self) -> np.ndarray:
         """``[A]`` agent type of every agent row."""

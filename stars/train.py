@@ -51,10 +51,6 @@ CHECKPOINTS = "checkpoints"
 
 # --------------------------------------------------------------------------- files
 
-def _atomic_write_text(path: Path, text: str):
-    write_text_atomic(path, text)
-
-
 def _atomic_torch_save(obj, path: Path):
     import torch
 
@@ -589,7 +585,7 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
             # the log first: a run killed between the two writes resumes from the previous
             # last.pt and rewrites this epoch's line (lines past the checkpoint are dropped),
             # where the other order would lose the line for good
-            _atomic_write_text(metrics_path, "".join(json.dumps(m) + "\n" for m in metrics))
+            write_text_atomic(metrics_path, "".join(json.dumps(m) + "\n" for m in metrics))
             _atomic_torch_save(state, last_path)
         if progress:
             v = f" val {val_losses['total']:.4f}" if val_losses else ""
@@ -677,8 +673,8 @@ def _pretrain(data_paths, config, out_dir, seed, epochs, progress, overrides, re
         if ctx.is_main:
             out.mkdir(parents=True, exist_ok=True)
             scaler.save(out / "scaler.json")
-            _atomic_write_text(out / "config.json", cfg.to_json())
-            _atomic_write_text(out / "run.json", json.dumps({
+            write_text_atomic(out / "config.json", cfg.to_json())
+            write_text_atomic(out / "run.json", json.dumps({
                 "seed": int(seed), "data": [os.path.abspath(p) for p in data_paths],
                 "datasets": [s.to_dict() for s in specs],
                 "infos": [json.loads(s.info.to_json()) for s in stores]}, indent=2))
