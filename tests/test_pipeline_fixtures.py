@@ -1,0 +1,35 @@
+"""The one-pipeline refactor changed no output: stores and losses equal the fixtures written
+before it (`tests/fixtures/pipeline/make_fixtures.py`; docs/architecture.md lists any
+difference)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).parent / "fixtures" / "pipeline"
+_spec = importlib.util.spec_from_file_location("pipeline_fixtures", HERE / "make_fixtures.py")
+fx = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(fx)
+EXPECTED = json.loads((HERE / "expected.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    return fx.run_all(tmp_path_factory.mktemp("pipeline"))
+
+
+@pytest.mark.parametrize("name", sorted(fx.COMMANDS))
+def test_store_contents_equal_the_fixture(outputs, name):
+    assert outputs["stores"][name]["content_sha256"] == EXPECTED["stores"][name]["content_sha256"]
+
+
+def test_first_20_losses_equal_the_fixture(outputs):
+    def strip(rows):
+        return [{k: r[k] for k in ("epoch", "train", "val", "beta", "lr")} for r in rows]
+
+    assert len(outputs["losses"]) == 20
+    assert strip(outputs["losses"]) == strip(EXPECTED["losses"])
