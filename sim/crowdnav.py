@@ -38,6 +38,8 @@ it has one):
 - ``collision``: the robot touched a pedestrian or a wall at some step: surface gap below
   ``sim.env.CONTACT_GAP`` (2 cm). CrowdNav's test is gap < 0; pymunk keeps bodies from
   overlapping, so touching is the contact that can be seen here;
+- ``wall_collision``: that contact was with a wall (CrowdNav has none; its collisions are the
+  pedestrian ones);
 - ``timeout``: the time limit passed without success (or an ending collision; CrowdNav
   ``Timeout``);
 - ``time``: seconds since reset;
@@ -72,8 +74,8 @@ from stars.errors import UserError
 
 ENV_ID = "stars/CrowdNav-v0"
 ACTION_FRAMES = ("body", "world")
-INFO_KEYS = ("success", "collision", "timeout", "time", "min_distance", "intrusion_time",
-             "path_length", "path_length_ratio", "is_success")
+INFO_KEYS = ("success", "collision", "wall_collision", "timeout", "time", "min_distance",
+             "intrusion_time", "path_length", "path_length_ratio", "is_success")
 
 
 @dataclass(frozen=True)
@@ -173,7 +175,7 @@ class CrowdNavEnv(gymnasium.Env):
         self.path_length = 0.0
         self.min_distance = math.inf
         self.intrusion_steps = 0
-        self.success = self.collision = self.timeout = False
+        self.success = self.collision = self.wall_collision = self.timeout = False
         self._done = False
         return obs["robot"], self._info()
 
@@ -195,7 +197,8 @@ class CrowdNavEnv(gymnasium.Env):
         self._prev = p
         left = _route_left(self._route, self.sim.target()[0], p)
         progress, self._route_left = self._route_left - left, left
-        gap, contact = self._observe_gaps(st)
+        gap, wall_gap = self._observe_gaps(st)
+        contact = gap < CONTACT_GAP or wall_gap < CONTACT_GAP
         reached = float(np.linalg.norm(p - self._goal)) < self._radius[0]
         r = self.reward_terms
         if contact:
@@ -209,6 +212,7 @@ class CrowdNavEnv(gymnasium.Env):
         reward += r.progress * progress
         self.intrusion_steps += int(gap < r.discomfort_dist)
         self.collision |= contact
+        self.wall_collision |= wall_gap < CONTACT_GAP
         crashed = contact and self.terminate_on_collision
         self.success |= reached and not crashed
         terminated = self.success or crashed
@@ -222,9 +226,9 @@ class CrowdNavEnv(gymnasium.Env):
         """``[N, 8]`` (x, y, vx, vy, heading, goal x, goal y, active) from ``CrowdEnv.state()``."""
         return self.sim.state().reshape(len(self.sim.possible_agents), 8).astype(float)
 
-    def _observe_gaps(self, st: np.ndarray) -> tuple[float, bool]:
-        """Closest pedestrian surface gap now and whether the robot touches anything; updates
-        the episode's minimum distance."""
+    def _observe_gaps(self, st: np.ndarray) -> tuple[float, float]:
+        """Surface gaps now to the closest pedestrian and to the closest wall (``inf`` when
+        none); updates the episode's minimum (pedestrian) distance."""
         p = st[:, :2]
         present = st[1:, 7] > 0.5
         gaps = np.linalg.norm(p[1:] - p[0], axis=1) - self._radius[1:] - self._radius[0]
@@ -234,7 +238,7 @@ class CrowdNavEnv(gymnasium.Env):
             q = closest_on_segments(p[:1], self._walls)[0]
             wall_gap = float((np.linalg.norm(q - p[0], axis=1) - self._radius[0]).min())
         self.min_distance = min(self.min_distance, gap)
-        return gap, bool(gap < CONTACT_GAP or wall_gap < CONTACT_GAP)
+        return gap, wall_gap
 
     @property
     def path_length_ratio(self) -> float:
@@ -245,7 +249,8 @@ class CrowdNavEnv(gymnasium.Env):
 
     def _info(self) -> dict:
         return {"success": bool(self.success), "collision": bool(self.collision),
-                "timeout": bool(self.timeout), "time": self.steps * self.dt,
+                "wall_collision": bool(self.wall_collision), "timeout": bool(self.timeout),
+                "time": self.steps * self.dt,
                 "min_distance": float(self.min_distance),
                 "intrusion_time": self.intrusion_steps * self.dt,
                 "path_length": float(self.path_length),

@@ -406,6 +406,11 @@ def add_arguments(parser) -> None:
                         help="keep only windows where every pedestrian's observed label equals its cause")
     parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--executor", choices=("local", "ray"), default="local",
+                        help="'local' (default: this machine, --workers processes) or 'ray': index-range "
+                             "shards on a Ray cluster, merged; same bytes (the ray extra; see sim.executors)")
+    parser.add_argument("--address", default=None,
+                        help="Ray cluster address for --executor ray (default: RAY_ADDRESS, else a local Ray instance)")
 
 
 def _int(name, v) -> int:
@@ -428,7 +433,12 @@ def _float(name, v) -> float | None:
 
 
 def run(args) -> int:
-    path = generate_store(
+    gen = generate_store
+    if args.executor != "local" or args.address is not None:
+        from sim.executors import executor_generate
+
+        gen = executor_generate(args.executor, args.address)
+    path = gen(
         args.out, scenarios=args.scenarios, count=_int("count", args.count), seed=_int("seed", args.seed),
         rate=_float("rate", args.rate), window=_float("window", args.window),
         workers=_int("workers", args.workers), label_mix=args.label_mix, agree_only=args.agree_only,

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 import sim  # noqa: F401  (registers stars/CrowdNav-v0)
 from scenarios.catalogue import EpisodeSpec
-from sim.crowdnav import CrowdNavEnv, CrowdNavReward, goal_seeking_action
+from sim.crowdnav import INFO_KEYS, CrowdNavEnv, CrowdNavReward, goal_seeking_action
 from stars.errors import UserError
 
 R_ROBOT, R_PED, V = 0.3, 0.25, 1.0
@@ -80,6 +80,7 @@ def test_straight_walk_alone_has_path_length_ratio_one():
     env = CrowdNavEnv(episode=spec([[0, 0], [50, 50]], [[10, 0], [60, 50]], delay=[0, 1e9]))
     rewards, infos, term, trunc = run(env)
     end = infos[-1]
+    assert set(end) == set(INFO_KEYS)
     assert term and not trunc and end["success"] and not end["collision"] and not end["timeout"]
     assert end["path_length_ratio"] == pytest.approx(1.0, abs=0.01)
     # it stops within its radius of the goal: path 10 - 0.3 m, at most one 0.1 s step short
@@ -93,13 +94,24 @@ def test_driven_into_a_standing_pedestrian_collides():
     env = CrowdNavEnv(episode=spec([[0, 0], [3, 0]], [[10, 0], [3, 20]]))
     rewards, infos, term, _ = run(env)
     end = infos[-1]
-    assert term and end["collision"] and not end["success"] and not end["timeout"]
+    assert term and end["collision"] and not end["success"] and not end["timeout"] and not end["wall_collision"]
     assert rewards[-1] == -0.25
     assert end["min_distance"] < 0.02
     # surface gap 2.45 - 0.1 k after k steps at 1 m/s: contact (< 2 cm) at k = 25; inside the
     # 0.2 m personal space from k = 23 (gaps 0.15, 0.05, then the contact step)
     assert end["time"] == pytest.approx(2.5, abs=0.1 + 1e-9)
     assert end["intrusion_time"] == pytest.approx(0.3, abs=0.1 + 1e-9)
+
+
+def test_driven_into_a_wall_collides_with_the_wall():
+    # a wall across the route at x = 4: surface gap 4 - 0.3 = 3.7 m, contact (< 2 cm) at 3.7 s
+    env = CrowdNavEnv(episode=spec([[0, 0], [50, 50]], [[10, 0], [60, 50]], delay=[0, 1e9],
+                                   walls=[[4, -3, 4, 3]]))
+    rewards, infos, term, _ = run(env)
+    end = infos[-1]
+    assert term and end["collision"] and end["wall_collision"] and not end["success"]
+    assert rewards[-1] == -0.25 and math.isinf(end["min_distance"])  # no pedestrian was near
+    assert end["time"] == pytest.approx(3.7, abs=0.1 + 1e-9)
 
 
 def test_passing_close_counts_intrusion_time_and_min_distance():

@@ -1,0 +1,271 @@
+"""Executors for ``stars generate``: index-range shards made elsewhere, merged byte-identically.
+
+Window ``i`` depends only on ``(seed, i)`` and the settings, and :func:`stars.store.merge_stores`
+joins shards into the file one run writes. So a run over windows ``A..B-1`` is cut into
+contiguous index ranges, each range is made by a *shard task* wherever an executor runs it,
+and the driver merges the shards in index order and sums their summaries: the store and its
+``.summary.json`` are the bytes a local run writes.
+
+The parts, each small and replaceable:
+
+- :class:`GenerateShard` -- the shard task: ``task(a, b) -> (store bytes | None, Summary)``.
+  It is the one place that calls :func:`sim.generate.generate_store`; an executor never sees
+  the generator's signature.
+- an *executor*: anything with ``map_unordered(fn, items)`` yielding ``(position, fn(*item))``
+  as results arrive, used as a context manager. :class:`SerialExecutor` runs in this process
+  (the reference); :class:`RayExecutor` runs one Ray task per range on a cluster.
+- :func:`generate_sharded` -- ranges, the executor, the merge, the summary file.
+
+Shards travel back as bytes through the executor (Ray's object store), so the cluster's nodes
+need no shared file system. They do need the same code and libraries as the driver (numpy,
+pymunk, h5py versions decide the bytes): :class:`RayExecutor` ships the ``sim``, ``stars`` and
+``scenarios`` packages with the job (Ray ``runtime_env`` ``py_modules``); the rest must be
+installed on the nodes. A ``--scenarios-dir`` must be readable at the same path on every node.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+
+from stars.errors import UserError
+from stars.io import write_json_atomic
+
+EXECUTORS = ("local", "ray")
+EMPTY_SHARD = "generate: no window was kept"
+"""Start of generate_store's error for a run that kept no window (a shard may legitimately)."""
+SHARDS_PER_CPU = 4
+"""Default shards per cluster CPU: enough to balance uneven windows, few enough to stay cheap."""
+
+
+def split_range(a: int, b: int, shards: int) -> list[tuple[int, int]]:
+    """``[a, b)`` cut into ``shards`` contiguous ranges (as equal as whole numbers allow)."""
+    shards = max(1, min(int(shards), b - a))
+    edges = [a + (b - a) * k // shards for k in range(shards + 1)]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def merge_summaries(summaries: Iterable):
+    """One :class:`sim.generate.Summary` holding the counts of all ``summaries``."""
+    from sim.generate import Summary
+
+    out = Summary()
+    for s in summaries:
+        out.confusion += s.confusion
+        for fam, n in s.families.items():
+            out.families[fam] = out.families.get(fam, 0) + n
+        for k, (lo, hi) in s.graph.items():
+            out.graph[k][0] += lo
+            out.graph[k][1] += hi
+        out.windows += s.windows
+        out.dropped += s.dropped
+    return out
+
+
+class GenerateShard:
+    """Shard task: windows ``a..b-1`` with ``generate_store``'s settings, as store bytes.
+
+    ``settings`` are ``generate_store``'s keyword arguments; the output path, index range,
+    progress, workers and the summary file are the task's own.
+    """
+
+    OWN = ("out", "index_range", "progress", "workers", "summary_file")
+
+    def __init__(self, settings: dict):
+        self.settings = {k: v for k, v in settings.items() if k not in self.OWN}
+
+    def __call__(self, a: int, b: int):
+        import sim.generate as gen
+
+        with tempfile.TemporaryDirectory(prefix="stars-shard-") as tmp:
+            path = Path(tmp) / f"shard-{a}-{b}.h5"
+            try:
+                gen.generate_store(path, index_range=(a, b), progress=False, workers=1,
+                                   summary_file=False, **self.settings)
+            except UserError as exc:
+                # a shard whose windows all disagreed (--agree-only) is empty, not an error:
+                # the store refuses to write no window, the generator to keep none
+                if not (str(exc).startswith(EMPTY_SHARD) or str(exc) == f"{path}: no windows to write"):
+                    raise
+                empty = gen.Summary()  # every window of the shard disagreed (--agree-only)
+                empty.dropped = b - a
+                return None, empty
+            return path.read_bytes(), gen.generate_store.last_summary
+
+
+class SerialExecutor:
+    """Runs every task here, in order (the reference executor)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def cpus(self) -> int:
+        return 1
+
+    def map_unordered(self, fn: Callable, items: list[tuple]) -> Iterator[tuple[int, object]]:
+        for k, item in enumerate(items):
+            yield k, fn(*item)
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--executor ray: Ray is not installed; pip install 'stars-socialnav[ray]' "
+                        "(or pip install ray)") from None
+    return ray
+
+
+class RayExecutor:
+    """One Ray task (1 CPU) per item on a Ray cluster.
+
+    Args:
+        address: the cluster (``ray.init(address=...)``: ``"auto"``, ``"ray://host:10001"``,
+            ...). ``None``: Ray's default, ``RAY_ADDRESS`` if set, else a local instance
+            started for this run. When Ray is already initialised in this process, that
+            session is used as it is (and left running).
+        ship_code: send the ``sim``, ``stars`` and ``scenarios`` packages with the job.
+    """
+
+    def __init__(self, address: str | None = None, ship_code: bool = True):
+        self.ray = _ray()
+        self.address = address
+        self.ship_code = ship_code
+        self._started = False
+
+    def __enter__(self):
+        ray = self.ray
+        if not ray.is_initialized():
+            kw = {}
+            if self.ship_code:
+                import scenarios
+                import sim
+                import stars
+
+                kw["runtime_env"] = {"py_modules": [Path(m.__file__).parent for m in (sim, stars, scenarios)]}
+            try:
+                # Ray's INFO lines (packaging, startup) would drown the run's own summary
+                ray.init(address=self.address, include_dashboard=False, logging_level=logging.WARNING, **kw)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                raise UserError(f"--address: cannot reach a Ray cluster at {self.address!r}: {exc}") from None
+            self._started = True
+        return self
+
+    def __exit__(self, *exc):
+        if self._started:
+            self.ray.shutdown()
+            self._started = False
+        return False
+
+    def cpus(self) -> int:
+        return max(1, int(self.ray.cluster_resources().get("CPU", 1)))
+
+    def map_unordered(self, fn: Callable, items: list[tuple]) -> Iterator[tuple[int, object]]:
+        ray = self.ray
+        task = ray.remote(num_cpus=1)(_call)
+        fn_ref = ray.put(fn)
+        pending = {task.remote(fn_ref, *item): k for k, item in enumerate(items)}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                ref = done[0]
+                k = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = getattr(exc, "cause", None)
+                    if isinstance(cause, UserError):
+                        raise UserError(str(cause)) from None
+                    raise
+                yield k, result
+        finally:
+            for ref in pending:  # an error or Ctrl-C: stop what is still running
+                ray.cancel(ref, force=True)
+
+
+def _call(fn, *args):
+    return fn(*args)
+
+
+def make_executor(name: str, address: str | None = None):
+    """The executor called ``name``: ``"ray"``, or ``"local"`` (the sharded path in-process)."""
+    if name == "ray":
+        return RayExecutor(address)
+    if address is not None:
+        raise UserError(f"--address: only used with --executor ray (got --executor {name})")
+    if name == "local":
+        return SerialExecutor()
+    raise UserError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {name!r}")
+
+
+def generate_sharded(out, executor, shards: int | None = None, **settings) -> Path:
+    """Windows ``index_range`` (default ``0:count``) made in shards by ``executor``, merged at ``out``.
+
+    ``settings`` are :func:`sim.generate.generate_store`'s keyword arguments. ``shards``
+    defaults to :data:`SHARDS_PER_CPU` per cluster CPU. Writes ``out`` and
+    ``<out>.summary.json`` (unless ``summary_file=False``) exactly as a local run does, and sets
+    ``generate_store.last_summary``. Nothing is written at ``out`` unless every shard succeeded.
+    """
+    import sim.generate as gen
+    from stars.store import merge_stores
+
+    count = settings.get("count", 1000)
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise UserError(f"--count: expected a whole number >= 1, got {count!r}")
+    index_range = settings.get("index_range")
+    a, b = index_range if isinstance(index_range, tuple) else gen.parse_index_range(index_range, count)
+    out = Path(out)
+    if out.is_dir():
+        raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
+    task = GenerateShard(settings)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.shards-"))
+    bar = None
+    try:
+        with executor:
+            ranges = split_range(a, b, shards if shards is not None else SHARDS_PER_CPU * executor.cpus())
+            paths: list[Path | None] = [None] * len(ranges)
+            parts = [None] * len(ranges)
+            if settings.get("progress", True):
+                from tqdm import tqdm
+
+                bar = tqdm(total=b - a, desc=f"generating {out.name} in {len(ranges)} shards",
+                           unit="window", leave=False)
+            for k, (blob, summary) in executor.map_unordered(task, ranges):
+                parts[k] = summary
+                if blob is not None:  # each shard goes to disk as it arrives
+                    paths[k] = tmp / f"{k:06d}.h5"
+                    paths[k].write_bytes(blob)
+                if bar is not None:
+                    bar.update(ranges[k][1] - ranges[k][0])
+        summary = merge_summaries(parts)
+        if summary.windows == 0:
+            raise UserError(f"{EMPTY_SHARD} (every window disagreed under --agree-only)")
+        path = merge_stores([p for p in paths if p is not None], out)
+    finally:
+        if bar is not None:
+            bar.close()
+        shutil.rmtree(tmp, ignore_errors=True)  # the shard files, which this run wrote
+    if settings.get("summary_file", True):
+        write_json_atomic(Path(str(path) + ".summary.json"),
+                          dict(summary.to_dict(), index_range=[a, b], seed=int(settings.get("seed", 0))),
+                          indent=1, sort_keys=True)
+    gen.generate_store.last_summary = summary
+    return path
+
+
+def executor_generate(name: str, address: str | None = None) -> Callable[..., Path]:
+    """A stand-in for ``generate_store(out, **settings)`` that runs on the executor ``name``."""
+    executor = make_executor(name, address)
+
+    def generate(out, **settings) -> Path:
+        return generate_sharded(out, executor, **settings)
+
+    return generate
+
