@@ -106,20 +106,21 @@ def reference_of(model: StarsVAE) -> StarsVAE:
 
 def setup_store(config_name: str, store_path: str, batch_size: int | None, device, seed: int = 0):
     """A batch of ``B`` windows drawn (seeded) from a store's training split, as the trainer builds it."""
+    from stars.batch import Loader, WindowDataset, fit_scaler
     from stars.store import Store
-    from stars.train import StoreData, dataset_specs, fit_edge_scaler, to_device
+    from stars.train import dataset_specs, to_device
 
     store = Store(store_path)
     cfg = get_config(config_name)
     bsz = batch_size or cfg.batch_size
     specs = dataset_specs([store], cfg)
-    data = StoreData([store], specs, "train", cfg, seed=seed)
-    data.index = [data.index[0][:2000]]
-    data.scaler = fit_edge_scaler(data)
+    train = WindowDataset.for_config(store, cfg, "train", cache=True)
+    train = train.subset(range(min(len(train), 2000)))
+    train.scaler = fit_scaler(train)
     torch.manual_seed(seed)
     model = StarsVAE(cfg, specs).to(device)
-    items = data.draw(0)[0][:bsz]
-    return cfg, model, to_device(data.make(items), device), len(items)
+    first = Loader.for_config(train, cfg, seed=seed, rank=0, world_size=1).draw(0)[0][:bsz]
+    return cfg, model, to_device(train.batch(first), device), len(first)
 
 
 def setup(config_name: str, n: int, t: int, batch_size: int | None, device, seed: int = 0,

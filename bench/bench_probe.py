@@ -134,7 +134,7 @@ def main():
         t = time.perf_counter()
         lat = encode_store(loaded, args.data, batch_size=64)
         dt = time.perf_counter() - t
-        print(f"latent extraction ({loaded[1].name}, {args.data}): {w} windows, {len(lat.mu)} nodes in "
+        print(f"latent extraction ({loaded.config.name}, {args.data}): {w} windows, {len(lat.mu)} nodes in "
               f"{dt:.1f} s = {1000 * dt / w:.2f} ms/window (batch 64, {torch.get_num_threads()} threads)")
     else:
         print("latent extraction: pass --run RUN_DIR --data STORE.h5 to time it")

@@ -466,7 +466,7 @@ def check_run_dataset(run_dir, infos, store_info, allow_transfer: bool, variant:
 
 
 def load_run_checked(run_dir):
-    """``stars.train.load_run`` with the run-folder checks of this harness (UserError)."""
+    """``stars.train.load_run`` (a ``Run``) with the run-folder checks of this harness (UserError)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise UserError(f"{run_dir}: run folder not found")
@@ -800,14 +800,9 @@ def _pair_methods(res: Results, name: str, lat, td: TaskData, readouts, probe, m
 
 def _random_encoder(loaded, run_dir, seed: int):
     """The run's architecture with fresh (seeded) weights and the run's scaler: no pretraining."""
-    import json as _json
-
-    from stars.model import DatasetSpec
     from stars.train import build_model
 
-    model, cfg, scaler, infos = loaded
-    run_info = _json.loads((Path(run_dir) / "run.json").read_text())
-    specs = [DatasetSpec.from_dict(d) for d in run_info["datasets"]]
+    model, cfg, scaler, infos, specs = loaded.model, loaded.config, loaded.scaler, loaded.infos, loaded.specs
     rnd = build_model(cfg, specs, seed=int(np.random.SeedSequence([seed, 0xE4C]).generate_state(1)[0]) % (2**31))
     # The untrained encoder shares only the input standardisation of the trained one: without
     # it the raw 592-d attributes would swamp the random projection.
@@ -818,14 +813,12 @@ def _random_encoder(loaded, run_dir, seed: int):
 
 def _autoencoder_codes(exp: Experiment, loaded, run_dirs, store, rw, seed: int, bar) -> np.ndarray:
     """Pretrain the no-graph autoencoder on the pool's training windows; codes of every row of ``rw``."""
-    import json as _json
-
     from evaluation.raw import raw_rows
     from stars.store import Store
 
     pool = list(exp.autoencoder_pool)
     if not pool and run_dirs:
-        pool = _json.loads((Path(run_dirs[0]) / "run.json").read_text()).get("data", [])
+        pool = loaded[0].data
     if not pool:
         pool = [exp.data]
     t_steps = int(rw.feats.shape[1] // 24) if store.info.node_attr_dim == 0 else None

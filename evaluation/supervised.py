@@ -11,9 +11,6 @@ baseline is costly; it runs on the experiment's ``baseline_seeds`` and with a sm
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 
 STREAM_SUP = 0x5E9
@@ -21,7 +18,7 @@ STREAM_SUP = 0x5E9
 
 def _pick_run(loaded, run_dirs, variant: str):
     for r, ld in zip(run_dirs, loaded, strict=True):
-        if ld[1].variant == variant:
+        if ld.config.variant == variant:
             return r, ld
     return (run_dirs[0], loaded[0]) if loaded else (None, None)
 
@@ -30,17 +27,16 @@ def supervised_sweep(exp, loaded, run_dirs, td, seeds, fractions):
     """``(preds [S, F, n_test] | None, method label, note)`` for one task."""
     import torch
 
-    from stars.model import DatasetSpec
+    from stars.batch import Loader, WindowDataset
     from stars.store import Store
-    from stars.train import StoreData, build_model
+    from stars.train import build_model
 
     opts = dict(exp.supervised)
     variant = opts.get("variant", "he")
     run_dir, ld = _pick_run(loaded, run_dirs, variant)
     if ld is None:
         return None, "", "Supervised end-to-end: skipped (needs a pretrained run to copy the architecture from)."
-    _, cfg, scaler, _ = ld
-    specs = [DatasetSpec.from_dict(d) for d in json.loads((Path(run_dir) / "run.json").read_text())["datasets"]]
+    cfg, scaler, specs = ld.config, ld.scaler, ld.specs
     epochs = int(opts.get("epochs", 20))
     patience = int(opts.get("patience", 5))
     label = f"Supervised end-to-end ({cfg.variant.capitalize()})"
@@ -51,6 +47,7 @@ def supervised_sweep(exp, loaded, run_dirs, td, seeds, fractions):
     C = 1 if task.binary else len(task.classes)
     store = Store(exp.data)
     robot = store.info.robot_code
+    windows = WindowDataset.for_config(store, cfg, scaler=scaler, cache=True)
     # item lookup per window: list of (node, y, position in items)
     by_window: dict[int, list[tuple[int, int, int]]] = {}
     for k, (w, n, y) in enumerate(zip(items.window, items.node, items.y, strict=True)):
@@ -111,19 +108,16 @@ def supervised_sweep(exp, loaded, run_dirs, td, seeds, fractions):
                 head = torch.nn.Linear(2 * cfg.d_latent, C)
             params = list(model.parameters()) + list(head.parameters())
             opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-            data = StoreData([store], specs, None, cfg, scaler=scaler, seed=init)
-            data.index = [windows_of(sub)]
-            vdata = StoreData([store], specs, None, cfg, scaler=scaler, seed=init)
-            vdata.index = [windows_of(td.val)]
-            tdata = StoreData([store], specs, None, cfg, scaler=scaler, seed=init)
-            tdata.index = [windows_of(td.test)]
+            # positions of the store's dataset are its window indices
+            data = Loader.for_config(windows.subset(windows_of(sub)), cfg, seed=init, rank=0, world_size=1)
+            vdata = Loader.for_config(windows.subset(windows_of(td.val)), cfg, shuffle=False, rank=0, world_size=1)
+            tdata = Loader.for_config(windows.subset(windows_of(td.test)), cfg, shuffle=False, rank=0, world_size=1)
             best, best_state, wait = float("inf"), None, 0
             gen = torch.Generator().manual_seed(init)
             for epoch in range(epochs):
                 model.train()
                 head.train()
-                for bt in data.draw(epoch, shuffle=True):
-                    batch = data.make(bt)
+                for batch in data.batches(epoch):
                     y, _ = targets(batch, allowed)
                     out_m = model(batch, generator=gen)
                     loss = loss_of(head(readout(out_m["mu"], batch)), y)
@@ -137,8 +131,7 @@ def supervised_sweep(exp, loaded, run_dirs, td, seeds, fractions):
                 head.eval()
                 tot, cnt = 0.0, 0
                 with torch.no_grad():
-                    for bt in vdata.draw(0, shuffle=False):
-                        batch = vdata.make(bt)
+                    for batch in vdata.batches(0):
                         y, _ = targets(batch, val_allowed)
                         lv = loss_of(head(readout(model(batch)["mu"], batch)), y)
                         if lv is not None:
@@ -158,8 +151,7 @@ def supervised_sweep(exp, loaded, run_dirs, td, seeds, fractions):
             model.eval()
             head.eval()
             with torch.no_grad():
-                for bt in tdata.draw(0, shuffle=False):
-                    batch = tdata.make(bt)
+                for batch in tdata.batches(0):
                     y, pos = targets(batch, test_allowed)
                     z = head(readout(model(batch)["mu"], batch))
                     pred = (z[..., 0] > 0).long() if task.binary else z.argmax(-1)

@@ -6,12 +6,18 @@ zero and masked. Edge features are computed from the tracks on loading
 (:func:`stars.graph.edge_features`, in numpy over the padded batch) and scaled by the
 dataset's :class:`stars.graph.EdgeScaler` when one is given. ``pair_index`` lists the directed
 pairs valid at one step at least, so that the edge encoder can pack only those.
+
+Every reader of windows goes through here: a :class:`WindowDataset` (stores, split,
+resampling, optional cache), an :class:`stars.sampler.EpochSampler` (sequential, shuffled,
+class-balanced, DDP-sharded) and :func:`collate`, joined by :class:`Loader` (pretraining,
+encoding, the viewer, the supervised baseline) or :func:`make_loader` (a torch DataLoader).
+:func:`fit_scaler` is the one way an :class:`EdgeScaler` is fitted.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -20,6 +26,7 @@ import torch
 from stars.errors import UserError
 from stars.graph import EdgeScaler, edge_features, resample, resample_to_steps
 from stars.record import DatasetInfo, Scenario
+from stars.sampler import EpochSampler, adaptive_mix, shard  # noqa: F401  (part of this API)
 from stars.store import Store
 
 
@@ -139,10 +146,15 @@ class WindowDataset(torch.utils.data.Dataset):
         scaler: an :class:`EdgeScaler` applied by :func:`collate`.
         num_steps: resample every window to this many steps (over its span unless ``rate``).
         rate: resample every window to this rate (Hz).
+        cache: keep every window read (after resampling) in memory, so that a training run
+            reads each window from its store once.
+
+    Positions ``0 .. len - 1`` run over the stores in the order given, each store's windows in
+    store order; :meth:`subset` keeps some of them.
     """
 
     def __init__(self, stores, split: str | None = None, scaler: EdgeScaler | None = None,
-                 num_steps: int | None = None, rate: float | None = None):
+                 num_steps: int | None = None, rate: float | None = None, cache: bool = False):
         self.stores = _as_stores(stores)
         self.split = split
         self.scaler = scaler
@@ -158,6 +170,15 @@ class WindowDataset(torch.utils.data.Dataset):
         idx = [st.indices(split) for st in self.stores]
         self._store_of = np.concatenate([np.full(len(i), s, np.int64) for s, i in enumerate(idx)])
         self._index = np.concatenate(idx).astype(np.int64)
+        self._cache: dict[tuple[int, int], Scenario] | None = {} if cache else None
+
+    @classmethod
+    def for_config(cls, stores, config, split: str | None = None, scaler: EdgeScaler | None = None,
+                   cache: bool = False) -> WindowDataset:
+        """The windows as a model of ``config`` (a :class:`stars.config.StarsConfig`) sees them:
+        STARS-Ho resamples every window to ``config.num_steps``, STARS-He keeps each dataset's own."""
+        steps = config.num_steps if config.variant == "ho" else None
+        return cls(stores, split=split, scaler=scaler, num_steps=steps, cache=cache)
 
     def __len__(self) -> int:
         return int(self._index.size)
@@ -165,8 +186,43 @@ class WindowDataset(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> Window:
         s, i = int(self._store_of[k]), int(self._index[k])
         st = self.stores[s]
-        sc = resample_window(st[i], self.num_steps, self.rate)
+        if self._cache is None:
+            sc = resample_window(st[i], self.num_steps, self.rate)
+        else:
+            sc = self._cache.get((s, i))
+            if sc is None:
+                sc = self._cache[(s, i)] = resample_window(st[i], self.num_steps, self.rate)
         return Window(sc, i, self._store_dataset[s], st.info, self.scaler)
+
+    def __getstate__(self):
+        # a DataLoader worker starts with an empty cache (stores reopen themselves in the worker)
+        state = dict(self.__dict__)
+        if state["_cache"] is not None:
+            state["_cache"] = {}
+        return state
+
+    def subset(self, positions) -> WindowDataset:
+        """The windows at ``positions`` (in that order), sharing the stores and the cache."""
+        pos = np.asarray(positions, dtype=np.int64).reshape(-1)
+        out = object.__new__(type(self))
+        out.__dict__.update(self.__dict__)
+        out._store_of, out._index = self._store_of[pos], self._index[pos]
+        return out
+
+    @property
+    def store_of(self) -> np.ndarray:
+        """``[len]`` store (index into ``stores``) of every position."""
+        return self._store_of
+
+    @property
+    def window_index(self) -> np.ndarray:
+        """``[len]`` index of every position's window in its store."""
+        return self._index
+
+    @property
+    def dataset_ids(self) -> np.ndarray:
+        """``[len]`` dataset (index into ``infos``) of every position."""
+        return np.asarray(self._store_dataset, np.int64)[self._store_of]
 
     @property
     def num_agents(self) -> np.ndarray:
@@ -177,8 +233,39 @@ class WindowDataset(torch.utils.data.Dataset):
         starts = np.cumsum([0] + [len(st) for st in self.stores[:-1]])
         return starts[self._store_of] + self._index
 
+    def window_classes(self, label: str) -> np.ndarray:
+        """``[len]`` class of every window for the class-balanced sampler: the rarest class of
+        node label ``label`` among its labelled nodes (-1: none, or a store without the label).
+
+        "Rarest" counts the nodes of this dataset's windows in each store.
+        """
+        out = np.full(len(self), -1, np.int64)
+        for s, store in enumerate(self.stores):
+            at = np.flatnonzero(self._store_of == s)
+            idx = self._index[at]
+            if label not in store.info.node_label_vocabs or not len(idx):
+                continue
+            lab = store.node_label_array(label)
+            win = np.repeat(np.arange(len(store)), store.num_agents)
+            sel = np.isin(win, idx) & (lab >= 0)
+            counts = np.bincount(lab[sel], minlength=len(store.info.node_label_vocabs[label]))
+            big = np.iinfo(np.int64).max
+            rank = np.where(sel, counts[np.maximum(lab, 0)], big)
+            cls = np.full(len(store), -1, np.int64)
+            # the rarest class per window: sort rows by (window, rank) and take each first
+            order = np.lexsort((rank, win))
+            first = order[np.r_[0, np.flatnonzero(np.diff(win[order])) + 1]]
+            have = rank[first] < big
+            cls[win[first][have]] = lab[first][have]
+            out[at] = cls[idx]
+        return out
+
     def collate(self, windows: Sequence[Window]) -> Batch:
         return collate(windows, scaler=self.scaler)
+
+    def batch(self, positions) -> Batch:
+        """The collated :class:`Batch` of the windows at ``positions``."""
+        return self.collate([self[int(k)] for k in positions])
 
 
 # --------------------------------------------------------------------------- collate
@@ -307,49 +394,102 @@ def collate(items: Sequence[Window | Scenario], scaler: EdgeScaler | None = None
 # --------------------------------------------------------------------------- scaler, loader
 
 def fit_scaler(source, split: str | None = "train", num_steps: int | None = None, rate: float | None = None,
-               chunk: int = 64, progress: bool = False) -> EdgeScaler:
+               progress: bool = False) -> EdgeScaler:
     """Fit an :class:`EdgeScaler` on the valid edges of the ``split`` windows, streaming.
 
-    ``source`` is a :class:`WindowDataset` (its split and resampling are used) or what
-    :class:`WindowDataset` takes (stores/paths, with ``split``, ``num_steps``, ``rate``).
-    Windows are read ``chunk`` at a time; only masked (valid) edges count.
+    ``source`` is a :class:`WindowDataset` (its windows, split and resampling are used: a
+    training run fits on the windows as the model sees them) or what :class:`WindowDataset`
+    takes (stores/paths, with ``split``, ``num_steps``, ``rate``). Each window is featurised at
+    its own N and T and added in dataset order; only masked (valid) edges count. This is the
+    one scaler-fitting path (pretraining uses it).
     """
     ds = source if isinstance(source, WindowDataset) else WindowDataset(source, split=split, num_steps=num_steps,
                                                                          rate=rate)
+    what = f"{ds.split} windows" if ds.split else "windows"
     if len(ds) == 0:
-        raise UserError(f"fit_scaler: no {ds.split or ''} windows to fit the edge scaler on".replace("  ", " "))
+        raise UserError(f"no {what} to fit the edge scaler on")
     scaler = EdgeScaler()
-    starts = range(0, len(ds), chunk)
+    positions = range(len(ds))
     if progress:
+        import sys
+
         from tqdm import tqdm
 
-        starts = tqdm(starts, desc="fitting edge scaler", unit="chunk", leave=False)
-    for s in starts:
-        ws = [ds[k] for k in range(s, min(s + chunk, len(ds)))]
-        feats, mask = padded_edge_features(ws, pad_windows(ws))
-        scaler.partial_fit(feats, mask)
+        positions = tqdm(positions, desc="edge scaler", leave=False, file=sys.stderr)
+    for k in positions:
+        sc = ds[k].scenario
+        scaler.partial_fit(*edge_features(sc.tracks, sc.valid))
     if not scaler.fitted:
-        raise UserError("fit_scaler: the windows hold no valid edge")
+        raise UserError(f"the {what} hold no valid edge (no two agents ever observed together)")
     return scaler
+
+
+class Loader:
+    """Batches of a :class:`WindowDataset` in the order its :class:`EpochSampler` draws."""
+
+    def __init__(self, dataset: WindowDataset, sampler: EpochSampler):
+        self.dataset, self.sampler = dataset, sampler
+
+    @classmethod
+    def for_config(cls, dataset: WindowDataset, config, seed: int = 0, shuffle: bool = True,
+                   rank: int | None = None, world_size: int | None = None, drop_remainder: bool = True,
+                   batch_size: int | None = None) -> Loader:
+        """The loader a model of ``config`` trains (``shuffle``) or is evaluated on: its batch
+        size, its sampler (``uniform``/``adaptive`` on ``sampler_label``), one dataset per
+        batch for STARS-He, ``max_batches_per_epoch``. ``rank``/``world_size`` default to this
+        process in the initialised DDP group (:func:`stars.distributed.current`)."""
+        if rank is None or world_size is None:
+            from stars.distributed import current
+
+            ctx = current()
+            rank = ctx.rank if rank is None else rank
+            world_size = ctx.world_size if world_size is None else world_size
+        c = config
+        sampler = EpochSampler(
+            dataset.dataset_ids, batch_size or c.batch_size, seed=seed, shuffle=shuffle,
+            group_batches=c.variant == "he", classes=lambda: dataset.window_classes(c.sampler_label),
+            mix=lambda e: adaptive_mix(e, c.sampler, c.sampler_warmup, c.sampler_ramp, c.sampler_max_mix),
+            max_batches=c.max_batches_per_epoch, rank=rank, world_size=world_size,
+            drop_remainder=drop_remainder)
+        return cls(dataset, sampler)
+
+    def __len__(self) -> int:
+        """Windows in the dataset (not batches)."""
+        return len(self.dataset)
+
+    def mix(self, epoch: int) -> float:
+        return self.sampler.mix(epoch)
+
+    def draw(self, epoch: int) -> list[np.ndarray]:
+        """The epoch's batches of positions, before sharding."""
+        return self.sampler.draw(epoch)
+
+    def num_batches(self, epoch: int) -> int:
+        """This rank's batch count in ``epoch``."""
+        return len(self.sampler.batches(epoch))
+
+    def batches(self, epoch: int = 0) -> Iterator[Batch]:
+        """This rank's collated batches of ``epoch``."""
+        for positions in self.sampler.batches(epoch):
+            yield self.dataset.batch(positions)
 
 
 def make_loader(dataset: WindowDataset, batch_size: int = 32, shuffle: bool = True, seed: int = 0,
                 num_workers: int = 0, drop_last: bool = False) -> torch.utils.data.DataLoader:
-    """A DataLoader of :class:`Batch` es with a seeded order.
+    """A DataLoader of :class:`Batch` es in the :class:`EpochSampler`'s seeded order.
 
-    Shuffling draws from ``torch.Generator().manual_seed(seed)``; under
-    ``torch.distributed`` a ``DistributedSampler`` (same seed) gives each rank its share
-    (call ``loader.sampler.set_epoch(epoch)`` each epoch).
+    Each pass over the loader draws the sampler's next epoch (``loader.batch_sampler.set_epoch``
+    pins one). Under ``torch.distributed`` each rank takes its strided shard of the batches
+    (with ``drop_last``, the batches that do not fill a round over all ranks are dropped).
     """
-    gen = torch.Generator()
-    gen.manual_seed(int(seed))
-    sampler = None
+    rank, world = 0, 1
     if torch.distributed.is_available() and torch.distributed.is_initialized():
-        sampler = torch.utils.data.distributed.DistributedSampler(dataset, shuffle=shuffle, seed=int(seed),
-                                                                  drop_last=drop_last)
-        shuffle = False
+        rank, world = torch.distributed.get_rank(), torch.distributed.get_world_size()
+    sampler = EpochSampler(np.zeros(len(dataset), np.int64), batch_size, seed=seed, shuffle=shuffle,
+                           rank=rank, world_size=world, drop_remainder=drop_last)
+    gen = torch.Generator()
+    gen.manual_seed(int(seed))  # worker seeds come from here, not from the global RNG
     return torch.utils.data.DataLoader(
-        dataset, batch_size=batch_size, shuffle=shuffle if sampler is None else False, sampler=sampler,
-        collate_fn=dataset.collate, num_workers=num_workers, drop_last=drop_last, generator=gen,
-        persistent_workers=num_workers > 0,
+        dataset, batch_sampler=sampler, collate_fn=dataset.collate, num_workers=num_workers,
+        generator=gen, persistent_workers=num_workers > 0,
     )

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import typing
 from dataclasses import dataclass, field
 
 from stars.errors import UserError
@@ -111,6 +113,7 @@ class StarsConfig:
     """bfloat16 autocast when training on CPU."""
 
     def __post_init__(self):
+        check_values(dataclasses.asdict(self), f"config {self.name!r}")
         if self.variant not in ("ho", "he"):
             raise UserError(f"config {self.name!r}: variant must be 'ho' or 'he', got {self.variant!r}")
         if self.d_hidden % self.edge_heads:
@@ -140,10 +143,78 @@ class StarsConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise UserError(f"{where}: unknown configuration fields {unknown}")
+        check_values(d, where)
         return cls(**d)
 
     def replace(self, **changes) -> StarsConfig:
         return self.from_dict({**self.to_dict(), **changes})
+
+
+# Ranges of the numeric fields, beyond their type: (lowest, highest, lowest excluded).
+# A field not listed only has its type checked (a field added later is still type-checked).
+_RANGES: dict[str, tuple[float, float, bool]] = {
+    **{k: (1, math.inf, False) for k in (
+        "d_hidden", "d_latent", "edge_layers", "edge_heads", "edge_ff", "patch", "edge_buckets",
+        "mp_layers", "mp_heads", "d_type", "d_edge_type", "mlp_hidden", "num_steps", "batch_size",
+        "epochs", "patience")},
+    **{k: (0, math.inf, False) for k in (
+        "kl_warmup_epochs", "max_batches_per_epoch", "sampler_warmup", "sampler_ramp", "lambda_node",
+        "beta_max", "weight_decay")},
+    "lr": (0, math.inf, True),
+    "grad_clip": (0, math.inf, True),
+    "dropout": (0, 1, False),
+    "sampler_max_mix": (0, 1, False),
+}
+
+
+def _type_error(hint, value) -> str | None:
+    """Why ``value`` is not of the annotated type ``hint`` (``None`` when it is)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is bool:
+        return None if isinstance(value, bool) else "expected true or false"
+    if hint is int:
+        return None if isinstance(value, int) and not isinstance(value, bool) else "expected an integer"
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return "expected a number"
+        return None if math.isfinite(value) else "expected a finite number"
+    if hint is str:
+        return None if isinstance(value, str) else "expected a string"
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            return "expected a list of strings"
+        return None
+    if origin is dict:
+        if not isinstance(value, dict):
+            return "expected a mapping"
+        for k, v in value.items():
+            if not isinstance(k, str):
+                return f"key {k!r}: expected a string"
+            why = _type_error(args[1], v) if len(args) == 2 else None
+            if why:
+                return f"{k!r}: {why}"
+            if args[1:] == (float,) and v < 0:
+                return f"{k!r}: expected a non-negative number"
+        return None
+    return None  # an annotation this check does not know: left to the consumer
+
+
+def check_values(values: dict, where: str = "config") -> None:
+    """Raise :class:`UserError` naming the first field of ``values`` whose value does not fit
+    the :class:`StarsConfig` field's type or range (``{where}: d_hidden='abc': expected an
+    integer``). Unknown names are left to :meth:`StarsConfig.from_dict`."""
+    hints = typing.get_type_hints(StarsConfig)
+    for k, v in values.items():
+        if k not in hints:
+            continue
+        why = _type_error(hints[k], v)
+        if why is None and k in _RANGES:
+            lo, hi, open_lo = _RANGES[k]
+            if v < lo or (open_lo and v == lo) or v > hi:
+                low = f"above {lo}" if open_lo else f"at least {lo}"
+                why = f"expected {low}" + (f" and at most {hi}" if hi != math.inf else "")
+        if why:
+            raise UserError(f"{where}: {k}={v!r}: {why}")
 
 
 _PAPER_COMMON = dict(

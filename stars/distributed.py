@@ -8,8 +8,8 @@ process group, no collective, so a plain run is unchanged to the byte.
 - :func:`env_dist` reads the launch from the environment; :func:`current` the initialised group;
 - :func:`setup` initialises the process group (NCCL on CUDA, Gloo on CPU) and picks the rank's
   device (``cuda:LOCAL_RANK``);
-- :func:`shard` cuts an epoch's batch list (drawn identically on every rank) into disjoint
-  per-rank slices of equal length;
+- :func:`shard` (from :mod:`stars.sampler`, whose ``EpochSampler`` uses it) cuts an epoch's
+  batch list (drawn identically on every rank) into disjoint per-rank slices of equal length;
 - :func:`barrier`, :func:`all_reduce_sum`, :func:`broadcast`, :func:`all_gather` wrap the
   collectives (identity with one process);
 - :func:`rank_seed` gives each rank its own noise stream (rank 0 keeps the run's seed).
@@ -27,6 +27,7 @@ import torch
 import torch.distributed as dist
 
 from stars.errors import UserError
+from stars.sampler import shard  # noqa: F401  (the epoch sampler shards; kept here for callers)
 
 TIMEOUT_ENV = "STARS_DIST_TIMEOUT"
 """Seconds a collective may wait for the other ranks before failing (default 1800)."""
@@ -184,21 +185,6 @@ def all_gather(tensor: torch.Tensor) -> torch.Tensor:
     out = [torch.empty_like(t) for _ in range(dist.get_world_size())]
     dist.all_gather(out, t)
     return torch.stack([o.cpu() for o in out])
-
-
-def shard(items: list, rank: int, world_size: int, drop_remainder: bool = True) -> list:
-    """Rank ``rank``'s share of ``items``: every ``world_size``-th item from ``rank`` on.
-
-    Strided, so the ranks' ``s``-th items are ``items[s*W : (s+1)*W]``: one optimizer step of
-    W ranks covers the same consecutive items as W steps of one process. With
-    ``drop_remainder`` the last ``len(items) % W`` items are dropped so that every rank takes
-    the same number of steps (each step is a collective: an extra one would hang); the epoch's
-    draw is reshuffled every epoch, so the dropped items differ from epoch to epoch.
-    """
-    if world_size <= 1:
-        return list(items)
-    n = len(items) // world_size * world_size if drop_remainder else len(items)
-    return list(items[rank:n:world_size])
 
 
 def rank_seed(seed: int, rank: int) -> int:

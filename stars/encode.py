@@ -19,6 +19,7 @@ The output file of ``stars encode`` (HDF5, written atomically) has datasets ``mu
 from __future__ import annotations
 
 import json
+import numbers
 import os
 import sys
 from dataclasses import dataclass
@@ -72,11 +73,14 @@ class Latents:
 
 
 def _loaded(run):
+    """``(model, config, scaler)`` of a run folder, a :class:`stars.train.Run`, or a
+    ``(model, config, scaler, infos)`` tuple (e.g. an untrained encoder of a run's architecture)."""
     from stars.train import load_run
 
     if isinstance(run, (str, os.PathLike)):
-        return load_run(run)
-    return run
+        run = load_run(run)
+    model, cfg, scaler = run[0], run[1], run[2]
+    return model, cfg, scaler
 
 
 def _iterate(run, store_path, batch_size: int, split, progress: bool):
@@ -84,37 +88,48 @@ def _iterate(run, store_path, batch_size: int, split, progress: bool):
     import torch
     from tqdm import tqdm
 
-    from stars.model import DatasetSpec
+    from stars.batch import Loader, WindowDataset
     from stars.store import Store
-    from stars.train import StoreData, to_device
+    from stars.train import to_device
 
-    model, cfg, scaler, _ = _loaded(run)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, numbers.Integral) or batch_size < 1:
+        raise UserError(f"--batch-size {batch_size}: expected at least 1")
+    model, cfg, scaler = _loaded(run)
     store = Store(store_path)
     name = store.info.name
     if cfg.variant == "he" and name not in model.datasets:
         raise UserError(f"{store_path}: dataset {name!r} is not one the run was trained on "
                         f"({', '.join(sorted(model.datasets))})")
     if cfg.variant == "ho":
-        if name not in model.datasets:
-            # Ho shares every component, but the attribute layout must fit the projection.
-            if store.info.node_attr_dim > model.node_attr_dim:
-                raise UserError(f"{store_path}: dataset {name!r} has d_v={store.info.node_attr_dim}; "
-                                f"the run's Ho model takes at most {model.node_attr_dim}")
-        spec = DatasetSpec.from_info(store.info, cfg.num_steps)
+        # Ho shares every component, but the attribute layout must fit the projection.
+        if name not in model.datasets and store.info.node_attr_dim > model.node_attr_dim:
+            raise UserError(f"{store_path}: dataset {name!r} has d_v={store.info.node_attr_dim}; "
+                            f"the run's Ho model takes at most {model.node_attr_dim}")
     else:
         spec = model.datasets[name]
         t_max = int(np.max(store.num_steps)) if len(store) else 0
         if t_max > spec.num_steps:
             raise UserError(f"{store_path}: windows of {t_max} steps; the run's {name!r} encoder takes {spec.num_steps}")
-    data = StoreData([store], [spec], split, cfg.replace(batch_size=batch_size, max_batches_per_epoch=0),
-                     scaler=scaler, cache=False)
+    # the windows as the model was fitted on them (Ho resampled, scaled), in store order
+    data = Loader.for_config(WindowDataset.for_config(store, cfg, split, scaler=scaler), cfg,
+                             shuffle=False, rank=0, world_size=1, batch_size=batch_size)
     device = next(model.parameters()).device
-    batches = data.draw(0, shuffle=False)
     with torch.no_grad():
-        for items in tqdm(batches, desc="encode", disable=not progress, leave=False, file=sys.stderr):
-            batch = to_device(data.make(items), device)
+        for batch in tqdm(data.batches(0), total=data.num_batches(0), desc="encode", disable=not progress,
+                          leave=False, file=sys.stderr):
+            batch = to_device(batch, device)
             yield batch, model(batch)
     store.close()
+
+
+def _finite(name: str, x: np.ndarray, window: np.ndarray, store_path) -> np.ndarray:
+    bad = ~np.isfinite(x).all(axis=1)
+    if bad.any():
+        wins = np.unique(window[bad])
+        shown = ", ".join(str(w) for w in wins[:5]) + (" ..." if len(wins) > 5 else "")
+        raise UserError(f"{store_path}: {int(bad.sum())} of {len(x)} {name} are not finite (windows {shown}); "
+                        "the store holds non-finite values or the run diverged; nothing written")
+    return x
 
 
 def encode_store(run_dir_or_loaded, store_path, batch_size: int = 64, split: str | None = None,
@@ -142,10 +157,12 @@ def encode_store(run_dir_or_loaded, store_path, batch_size: int = 64, split: str
         raise UserError(f"{store_path}: no windows to encode" + (f" in split {split!r}" if split else ""))
     cat = lambda xs, dt: np.concatenate(xs).astype(dt)  # noqa: E731
     pairs = None
+    mu, window = cat(mus, np.float32), cat(wins, np.int64)
+    _finite("latents", mu, window, store_path)
     if with_pairs:
         pairs = PairLatents(cat(pe, np.float32), cat(pw, np.int64), cat(pi, np.int64), cat(pj, np.int64))
-    return Latents(cat(mus, np.float32), cat(wins, np.int64), cat(nodes, np.int64), cat(taus, np.int64),
-                   dataset=dataset, pairs=pairs)
+        _finite("pair embeddings", pairs.embedding, pairs.window, store_path)
+    return Latents(mu, window, cat(nodes, np.int64), cat(taus, np.int64), dataset=dataset, pairs=pairs)
 
 
 def encode_pairs(run_dir_or_loaded, store_path, batch_size: int = 64, split: str | None = None,
@@ -201,6 +218,9 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
+    for opt, v in (("--batch-size", args.batch_size), ("--threads", args.threads)):
+        if v is not None and v < 1:
+            raise UserError(f"{opt} {v}: expected at least 1")
     if args.threads:
         import torch
 
@@ -212,7 +232,7 @@ def run(args) -> int:
                        with_pairs=args.pairs, progress=not args.no_progress)
     out = write_latents(args.out, lat, {"run": str(Path(args.run).resolve()),
                                         "store": str(Path(args.data).resolve()),
-                                        "config": json.dumps(loaded[1].to_dict())})
+                                        "config": json.dumps(loaded.config.to_dict())})
     extra = f" and {len(lat.pairs.window)} pair embeddings" if lat.pairs is not None else ""
     print(f"wrote {out}: mu [{lat.mu.shape[0]}, {lat.mu.shape[1]}] of {len(np.unique(lat.window))} windows{extra}")
     return 0

@@ -71,13 +71,12 @@ def _one_step(store, batch_size, rank, world, ddp_on):
     """Parameter change of one SGD step (lr 1, no clipping) on the first ``4 / batch_size`` batches
     of epoch 0, this rank's shard of them."""
     from stars import distributed
+    from stars.batch import Loader, WindowDataset, fit_scaler
     from stars.config import get_config
     from stars.train import (
-        StoreData,
         build_model,
         dataset_specs,
         fit_attr_scalers,
-        fit_edge_scaler,
         open_stores,
         train_step,
         wrap_ddp,
@@ -86,41 +85,49 @@ def _one_step(store, batch_size, rank, world, ddp_on):
     st = open_stores([store])
     cfg = get_config("tiny-ho", {"batch_size": batch_size, "grad_clip": 1e9})
     specs = dataset_specs(st, cfg)
-    data = StoreData(st, specs, "train", cfg, seed=SEED)
-    data.scaler = fit_edge_scaler(data)
+    ds = WindowDataset.for_config(st, cfg, "train")
+    ds.scaler = fit_scaler(ds)
+    data = Loader.for_config(ds, cfg, seed=SEED, rank=rank, world_size=world)
     model = build_model(cfg, specs, seed=SEED)
-    fit_attr_scalers(data, model)
+    fit_attr_scalers(ds, model)
     _quiet_noise(model)
     cpu = torch.device("cpu")
     ddp = wrap_ddp(model, cpu) if ddp_on else None
     first = data.draw(0)[: 4 // batch_size]
     mine = distributed.shard(first, rank, world)
+    assert [b.tolist() for b in data.sampler.batches(0)[:1]] == [b.tolist() for b in mine]
     assert len(mine) == 1
     opt = torch.optim.SGD(model.parameters(), lr=1.0)
     scaler = torch.amp.GradScaler("cuda", enabled=False)
     gen = torch.Generator().manual_seed(distributed.rank_seed(SEED, rank))
     before = _flat(model)
-    losses = train_step(model, opt, scaler, data.make(mine[0]), 0.01, gen, cfg, cpu, ddp)
+    losses = train_step(model, opt, scaler, ds.batch(mine[0]), 0.01, gen, cfg, cpu, ddp)
     for s in st:
         s.close()
     return _flat(model) - before, {k: float(v.detach()) for k, v in losses.items()}
+
+
+def _items(loader, batches) -> list:
+    """Batches of positions as lists of (store, window index)."""
+    ds = loader.dataset
+    return [[(int(ds.store_of[k]), int(ds.window_index[k])) for k in b] for b in batches]
 
 
 # --------------------------------------------------------------------------- worker (torchrun)
 
 def worker(out: Path, a: str, b: str):
     from stars import distributed
+    from stars.batch import Loader, WindowDataset
     from stars.cli import main
     from stars.config import StarsConfig, get_config
     from stars.train import (
-        StoreData,
         build_model,
         dataset_specs,
         fit,
         fit_attr_scalers,
-        fit_edge_scaler,
         open_stores,
         pretrain,
+        training_loaders,
     )
 
     # 0. the command line as users launch it: pretrain joins the launch from the environment
@@ -136,11 +143,11 @@ def worker(out: Path, a: str, b: str):
     for variant, over in (("ho", {}), ("he", {"sampler": "adaptive", "sampler_warmup": 0,
                                              "sampler_ramp": 1, "sampler_max_mix": 1.0})):
         cfg = get_config(f"tiny-{variant}", {"batch_size": 2, **over})
-        data = StoreData(st, dataset_specs(st, cfg), "train", cfg, seed=SEED)
+        data = Loader.for_config(WindowDataset.for_config(st, cfg, "train"), cfg, seed=SEED)
         assert variant == "ho" or data.mix(1) > 0
-        drawn = data.draw(1)
+        drawn = _items(data, data.draw(1))
         res[f"draw_{variant}"] = drawn
-        res[f"shard_{variant}"] = distributed.shard(drawn, r, w)
+        res[f"shard_{variant}"] = _items(data, data.sampler.batches(1))  # the loader's own shard (this rank)
     # 2. one DDP step, per-rank batch 2 (global 4)
     delta, losses = _one_step(a, 2, r, w, ddp_on=True)
     torch.save(delta, out / f"delta{r}.pt")
@@ -155,13 +162,11 @@ def worker(out: Path, a: str, b: str):
     has_ckpt = "edge_checkpoint" in {f.name for f in dataclasses.fields(StarsConfig)}
     cfg = get_config("tiny-he", {"epochs": 2, **({"edge_checkpoint": True} if has_ckpt else {})})
     specs = dataset_specs(st, cfg)
-    train = StoreData(st, specs, "train", cfg, seed=SEED)
-    train.scaler = fit_edge_scaler(train)
-    val = StoreData(st, specs, "val", cfg, scaler=train.scaler, seed=SEED)
+    train, val, _ = training_loaders(st, cfg, SEED)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(distributed.rank_seed(SEED, r))
         model = build_model(cfg, specs, SEED)
-        fit_attr_scalers(train, model)
+        fit_attr_scalers(train.dataset, model)
         fit(model, cfg, train, val, out / "he", seed=SEED, progress=False, device=torch.device("cpu"))
     torch.save({n: p.detach().clone() for n, p in model.named_parameters()}, out / f"he_params{r}.pt")
     (out / f"rank{r}.json").write_text(json.dumps(res))
@@ -257,12 +262,14 @@ def test_cli_under_torchrun_reports_and_writes_once(launch):
 
 
 def test_ddp_validation_loss_equals_single_process_evaluation(launch):
-    from stars.train import StoreData, dataset_specs, evaluate_loss, load_run, open_stores
+    from stars.batch import Loader, WindowDataset
+    from stars.train import evaluate_loss, load_run, open_stores
 
     run = launch.out / "ho_full"
-    model, cfg, scaler, _ = load_run(run, "last")
+    loaded = load_run(run, "last")
+    model, cfg = loaded.model, loaded.config
     st = open_stores([launch.a])
-    val = StoreData(st, dataset_specs(st, cfg), "val", cfg, scaler=scaler, seed=SEED)
+    val = Loader.for_config(WindowDataset.for_config(st, cfg, "val", scaler=loaded.scaler), cfg, SEED, shuffle=False)
     last = _metrics(run)[-1]
     single = evaluate_loss(model, val, last["beta"], torch.device("cpu"), cfg)
     assert set(single) == set(last["val"])

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 import torch
 
+from stars.batch import Loader, WindowDataset
 from stars.config import get_config
 from stars.graph import EdgeScaler, edge_features
 from stars.model import DatasetSpec, StarsVAE
 from stars.model.testing import make_batch, random_scenarios, synthetic_info
 from stars.store import write_store
-from stars.train import StoreData, load_run, open_stores, param_groups, pretrain
+from stars.train import load_run, open_stores, param_groups, pretrain
 
 torch.set_num_threads(1)
 
@@ -105,14 +106,12 @@ def test_ho_mixes_datasets_he_keeps_one_per_batch(stores):
     st = open_stores([str(stores[0]), str(stores[1])])
     for variant, mixed in (("ho", True), ("he", False)):
         cfg = get_config(f"tiny-{variant}", {"batch_size": 8})
-        from stars.train import dataset_specs
-
-        data = StoreData(st, dataset_specs(st, cfg), "train", cfg, seed=0)
-        batches = data.draw(0)
-        kinds = [len({k for k, _ in b}) for b in batches]
-        assert sum(len(b) for b in batches) == len(data)
+        ds = WindowDataset.for_config(st, cfg, "train")
+        batches = Loader.for_config(ds, cfg, seed=0).draw(0)
+        kinds = [len({int(ds.store_of[k]) for k in b}) for b in batches]
+        assert sum(len(b) for b in batches) == len(ds)
         assert (max(kinds) > 1) == mixed
-        batch = data.make(batches[0])
+        batch = ds.batch(batches[0])
         t = batch.edge_feats.shape[3]
         assert t == cfg.num_steps if variant == "ho" else t in (5, 8)
 
@@ -121,14 +120,12 @@ def test_adaptive_sampler_moves_toward_class_balance(stores):
     st = open_stores([str(stores[0])])
     cfg = get_config("tiny-he", {"sampler": "adaptive", "sampler_warmup": 2, "sampler_ramp": 2,
                                  "sampler_max_mix": 1.0, "batch_size": 4})
-    from stars.train import dataset_specs
-
-    data = StoreData(st, dataset_specs(st, cfg), "train", cfg, seed=0)
+    ds = WindowDataset.for_config(st, cfg, "train")
+    data = Loader.for_config(ds, cfg, seed=0)
     assert [data.mix(e) for e in range(5)] == [0.0, 0.0, 0.5, 1.0, 1.0]
-    cls = data.window_classes()[0]
-    pos = {w: c for w, c in zip(data.index[0], cls, strict=True)}
+    cls = ds.window_classes(cfg.sampler_label)
     counts_u = np.bincount(cls[cls >= 0], minlength=3)
-    drawn = np.concatenate([[pos[i] for b in data.draw(e) for _, i in b] for e in range(3, 40)])
+    drawn = np.concatenate([cls[b] for e in range(3, 40) for b in data.draw(e)])
     counts_b = np.bincount(drawn[drawn >= 0], minlength=3)
     present = counts_u > 0
     spread_u = np.ptp(counts_u[present] / counts_u[present].sum())

@@ -64,21 +64,21 @@ def encode_for_view(run_dir: Path, store, latent_idx: list[int], pca_windows: in
 
     Returns ``(Encoded for latent_idx, PCA)``.
     """
-    from stars.train import StoreData, load_run
+    from stars.batch import WindowDataset
+    from stars.train import load_run
     from stars.viewer.latents import Encoded, encode_windows, fit_pca, pca_sample
 
     if not run_dir.is_dir():
         raise UserError(f"--run {run_dir}: not a run folder")
-    model, config, scaler, _infos = load_run(run_dir)
+    run = load_run(run_dir)
+    model, config = run.model, run.config
     name = store.info.name
     if config.variant == "he" and name not in model.datasets:
         raise UserError(f"{store.path}: dataset {name!r} is not one the run {run_dir} was trained on "
                         f"({', '.join(sorted(model.datasets))})")
-    # The trainer's own batching (resampling for Ho, scaling), so the model sees what it was fitted on.
-    data = StoreData([store], [None], None, config, scaler=scaler, cache=False)
-
-    def get_batch(idx):
-        return data.make([(0, i) for i in idx])
+    # The windows as the model was fitted on them (Ho resampled, scaled); positions = store indices.
+    data = WindowDataset.for_config(store, config, scaler=run.scaler)
+    get_batch = data.batch
 
     sample = pca_sample(len(store), pca_windows, seed).tolist()
     todo = sorted(set(latent_idx) | set(sample))  # each window encoded once
