@@ -421,6 +421,14 @@ def fit_scaler(source, split: str | None = "train", num_steps: int | None = None
         scaler.partial_fit(*edge_features(sc.tracks, sc.valid))
     if not scaler.fitted:
         raise UserError(f"the {what} hold no valid edge (no two agents ever observed together)")
+    if not (np.isfinite(scaler.sum).all() and np.isfinite(scaler.sumsq).all()):
+        for k in range(len(ds)):  # only on this error path: name the first culprit
+            w = ds[k]
+            f, m = edge_features(w.scenario.tracks, w.scenario.valid)
+            if not np.isfinite(f[m]).all():
+                raise UserError(f"{ds.stores[int(ds.store_of[k])].path}: window {w.index} gives non-finite "
+                                "edge features (non-finite or huge track values at valid steps)")
+        raise UserError(f"the {what} give edge features too large to scale (huge track values)")
     return scaler
 
 

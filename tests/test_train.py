@@ -90,8 +90,9 @@ def test_run_folder_loads_with_weights_only(stores, tmp_path):
     for name in ("best.pt", "last.pt"):
         state = torch.load(run / "checkpoints" / name, weights_only=True)
         assert "model" in state
-    model, cfg, scaler, infos = load_run(run)
-    assert cfg.variant == "ho" and infos[0].name == "alpha" and scaler.fitted
+    loaded = load_run(run)
+    model = loaded.model
+    assert loaded.config.variant == "ho" and loaded.infos[0].name == "alpha" and loaded.scaler.fitted
     assert not model.training
     # node attributes are standardised with statistics of the training nodes that have them
     assert model.attr_mean__shared.abs().sum() > 0 and (model.attr_std__shared > 0).all()

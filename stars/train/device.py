@@ -20,8 +20,8 @@ def resolve_device(device="auto"):
     else:
         try:
             dev = torch.device(device)
-        except (RuntimeError, TypeError) as e:
-            raise UserError(f"--device {device}: {str(e).splitlines()[0]} (use auto, cpu or cuda)") from None
+        except (RuntimeError, TypeError):
+            raise UserError(f"--device {device}: not a device (use auto, cpu, cuda or cuda:K)") from None
     if dev.type == "cuda":
         if not torch.cuda.is_available():
             raise UserError(f"--device {device}: no CUDA device available")

@@ -91,9 +91,9 @@ def _check_finite(losses: dict, what: str, epoch: int, run_dir: Path, done: int)
     if bad:
         kept = (f"{run_dir} keeps its last finished epoch ({done}) in {CHECKPOINTS}/last.pt" if done
                 else f"no epoch finished, so {run_dir} holds no checkpoint")
-        raise UserError(f"epoch {epoch + 1}: the {what} loss is not finite ({', '.join(bad[:3])} = "
-                        f"{losses[bad[0]]}); stopped, {kept}. Check the stores for non-finite values "
-                        "(stars info) or lower lr")
+        terms = ", ".join(f"{k}={losses[k]}" for k in bad[:3]) + (" ..." if len(bad) > 3 else "")
+        raise UserError(f"epoch {epoch + 1}: the {what} loss is not finite ({terms}); stopped, {kept}. "
+                        "Check the stores for non-finite values (stars info) or lower lr")
 
 
 def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: int = 0,

@@ -16,6 +16,7 @@ from stars.train.files import (
     CONFIG,
     SCALER,
     checkpoint_path,
+    load_checkpoint,
     read_config,
     read_run_info,
     read_scaler,
@@ -58,7 +59,13 @@ def _resumed(out: Path, stores, overrides):
         if k not in cfg.to_dict() or getattr(cfg.replace(**{k: v}), k) != was:
             raise UserError(f"--resume: {k}={v!r} differs from the run's {out / CONFIG} ({k}={was!r}); "
                             "a resumed run keeps its configuration (use --epochs to train longer)")
-    read_resume_state(last)  # a corrupt or partial checkpoint is refused now, not after setup
+    # a corrupt or partial checkpoint is refused now, not after setup (and not overwritten later)
+    state = read_resume_state(last)
+    best = checkpoint_path(out, "best")
+    if best.exists():
+        shapes = {k: tuple(v.shape) for k, v in load_checkpoint(best)["model"].items()}
+        if shapes != {k: tuple(v.shape) for k, v in state["model"].items()}:
+            raise UserError(f"{best}: not a checkpoint of the model in {last} (other tensors)")
     return cfg, int(meta["seed"]), specs, read_scaler(out)
 
 

@@ -65,7 +65,7 @@ def training_state(model, opt, grad_scaler, gen, epoch: int, prog: Progress, dev
 
 def read_resume_state(path: Path) -> dict:
     """``last.pt`` checked for every key ``--resume`` needs (one UserError naming it otherwise)."""
-    return load_checkpoint(path, need=RESUME_KEYS, what="training checkpoint (last.pt)")
+    return load_checkpoint(path, need=RESUME_KEYS, what="training checkpoint")
 
 
 def restore(state: dict, path: Path, model, opt, grad_scaler, gen, seed: int, device, ctx) -> Progress:
