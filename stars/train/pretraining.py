@@ -6,6 +6,7 @@ runs before the first file is written, so a refused call leaves the folder as it
 
 from __future__ import annotations
 
+import numbers
 import sys
 from pathlib import Path
 
@@ -35,7 +36,7 @@ def as_config(config, overrides) -> StarsConfig:
 def _check_epochs(epochs):
     if epochs is None:
         return None
-    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+    if isinstance(epochs, bool) or not isinstance(epochs, numbers.Integral) or epochs < 1:
         raise UserError(f"--epochs {epochs}: expected a whole number of epochs, at least 1")
     return epochs
 

@@ -57,9 +57,6 @@ class Run:
     def __getitem__(self, k):
         return (self.model, self.config, self.scaler, self.infos)[k]
 
-    def __len__(self) -> int:
-        return 4
-
 
 def build_model(config: StarsConfig, specs, seed: int = 0):
     """The model with seeded initialisation (the caller's global RNG is left untouched)."""
