@@ -144,29 +144,90 @@ def headings_from_motion(xy: np.ndarray, valid: np.ndarray, min_step: float = 0.
     return np.where(valid, heading, 0.0)
 
 
-def _interp_at(tracks: np.ndarray, valid: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sample ``tracks [N, T, 3]`` at fractional step positions ``pos [T']``.
+def interpolate(
+    time: np.ndarray,
+    values: np.ndarray,
+    q_time: np.ndarray,
+    *,
+    segment: np.ndarray | None = None,
+    q_segment: np.ndarray | None = None,
+    max_gap=np.inf,
+    angles: tuple[int, ...] = (),
+    eps: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The one resampler: values of observation rows at query times, never across a gap.
 
-    Linear in x, y; shortest arc in heading. A sample is valid only if both neighbouring
-    input steps are valid (or it falls exactly on a valid step), so gaps are never bridged.
+    Rows are observations of segments (agents): ``time [R]`` sorted within each segment, the
+    segments contiguous (sorted by ``(segment, time)``). For a query of segment ``s`` at time
+    ``q``: ``lo`` is the last row of ``s`` at or before ``q + eps``. The query is *exact* when
+    ``|q - t_lo| <= eps`` (the row's values); otherwise it is interpolated between ``lo`` and the
+    next row of ``s`` when the two are at most ``max_gap + eps`` apart (linear; the ``angles``
+    channels along the shortest arc); anything else is invalid. Headings are always wrapped to
+    ``[-pi, pi)``.
+
+    Args:
+        time: ``[R]`` row times; values: ``[R, C]``.
+        q_time: ``[Q]`` query times (same unit as ``time``).
+        segment, q_segment: ``[R]``, ``[Q]`` integer segment of each row and query (default:
+            one segment).
+        max_gap: longest interval interpolated across (scalar or ``[Q]``).
+        angles: channels that are angles (radians).
+        eps: times this close are the same instant.
+
+    Returns:
+        ``out [Q, C]`` float64 (0 where invalid), ``ok [Q]`` and ``lo [Q]`` (the row at or
+        before each valid query, -1 where none), so row attributes can be carried along.
     """
+    time = np.asarray(time, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    q_time = np.asarray(q_time, dtype=np.float64)
+    r, q = time.shape[0], q_time.shape[0]
+    c = values.shape[1] if values.ndim == 2 else 1
+    if r == 0 or q == 0:
+        return np.zeros((q, c)), np.zeros(q, bool), np.full(q, -1, np.int64)
+    segment = np.zeros(r, np.int64) if segment is None else np.asarray(segment, np.int64)
+    q_segment = np.zeros(q, np.int64) if q_segment is None else np.asarray(q_segment, np.int64)
+    # One sort places every query after the rows of its segment at or before q + eps.
+    kind = np.r_[np.zeros(r, np.int8), np.ones(q, np.int8)]
+    order = np.lexsort((kind, np.r_[time, q_time + eps], np.r_[segment, q_segment]))
+    rows_before = np.cumsum(kind[order] == 0)
+    at = np.empty(q, np.int64)
+    is_q = order >= r
+    at[order[is_q] - r] = np.flatnonzero(is_q)
+    lo = rows_before[at] - 1
+    lo_c = np.clip(lo, 0, r - 1)
+    has_lo = (lo >= 0) & (segment[lo_c] == q_segment)
+    hi = np.minimum(lo_c + 1, r - 1)
+    has_hi = has_lo & (lo_c + 1 < r) & (segment[hi] == q_segment)
+    t_lo, t_hi = time[lo_c], time[hi]
+    exact = has_lo & (np.abs(q_time - t_lo) <= eps)
+    gap = t_hi - t_lo
+    inside = has_hi & ~exact & (gap <= np.asarray(max_gap, np.float64) + eps)
+    frac = np.where(inside, (q_time - t_lo) / np.where(gap > 0, gap, 1.0), 0.0)
+    frac = np.clip(frac, 0.0, 1.0)[:, None]
+    a = values[lo_c]
+    d = np.where(inside[:, None], values[hi] - a, 0.0)  # the next row may be another segment's
+    for ch in angles:
+        d[:, ch] = wrap_angle(d[:, ch])
+    out = a + frac * d
+    for ch in angles:
+        out[:, ch] = wrap_angle(out[:, ch])
+    ok = exact | inside
+    return np.where(ok[:, None], out, 0.0), ok, np.where(ok, lo, -1)
+
+
+def _resample_steps(tracks: np.ndarray, valid: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample ``tracks [N, T, 3]`` at fractional step positions ``pos [T']`` (:func:`interpolate`
+    with the valid steps as rows: a sample between two steps needs both valid)."""
     tracks = np.asarray(tracks, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool)
-    t = tracks.shape[-2]
+    n = valid.shape[0]
     pos = np.asarray(pos, dtype=np.float64)
-    inside = (pos >= -1e-9) & (pos <= t - 1 + 1e-9)
-    p = np.clip(pos, 0, t - 1)
-    lo = np.clip(np.floor(p + 1e-9).astype(np.int64), 0, t - 1)
-    hi = np.minimum(lo + 1, t - 1)
-    frac = np.clip(p - lo, 0.0, 1.0)
-    exact = frac < 1e-9
-    a, b = tracks[..., lo, :], tracks[..., hi, :]
-    xy = a[..., :2] + frac[:, None] * (b[..., :2] - a[..., :2])
-    th = wrap_angle(a[..., 2] + frac * wrap_angle(b[..., 2] - a[..., 2]))
-    ok = inside & valid[..., lo] & (exact | valid[..., hi])
-    out = np.concatenate([xy, th[..., None]], axis=-1)
-    out = np.where(ok[..., None], out, 0.0)
-    return out.astype(np.float32), ok
+    agent, step = np.nonzero(valid)
+    out, ok, _ = interpolate(step.astype(np.float64), tracks[agent, step], np.tile(pos, n),
+                             segment=agent, q_segment=np.repeat(np.arange(n), pos.size),
+                             max_gap=1.0, angles=(2,), eps=1e-9)
+    return out.reshape(n, pos.size, 3).astype(np.float32), ok.reshape(n, pos.size)
 
 
 def resample(
@@ -177,7 +238,7 @@ def resample(
     t0: float = 0.0,
     num_steps: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Resample a window to another rate.
+    """Resample a window to another rate (:func:`interpolate` on its valid steps).
 
     Input step ``s`` is at time ``s / rate_in``; output step ``k`` at ``t0 + k / rate_out``
     (``t0`` relative to the input's first step). By default the output covers the input's
@@ -195,7 +256,7 @@ def resample(
     if num_steps is None:
         num_steps = int(np.floor((t - 1 - t0 * rate_in) * rate_out / rate_in + 1e-9)) + 1
     pos = (t0 + np.arange(num_steps) / rate_out) * rate_in
-    return _interp_at(tracks, valid, pos)
+    return _resample_steps(tracks, valid, pos)
 
 
 def resample_to_steps(tracks: np.ndarray, valid: np.ndarray, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
@@ -207,7 +268,7 @@ def resample_to_steps(tracks: np.ndarray, valid: np.ndarray, num_steps: int) -> 
     if num_steps == t:
         return np.asarray(tracks, np.float32), np.asarray(valid, bool)
     pos = np.linspace(0.0, t - 1, num_steps) if num_steps > 1 else np.zeros(1)
-    return _interp_at(tracks, valid, pos)
+    return _resample_steps(tracks, valid, pos)
 
 
 @dataclass

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stars.datasets.csv import load_csv
+from stars.datasets.table import Observations, Recording
 from stars.datasets.windows import WindowSpec, cut_windows
 from stars.errors import UserError
 from stars.record import DatasetInfo
@@ -27,10 +28,21 @@ def table(*agents):
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
+def windows(agent, time, x, y, tau, spec, heading=None, node_labels=None, graph_labels=None):
+    """The scenarios :func:`cut_windows` makes of one group's rows (``meta["agents"]``: node ids)."""
+    table = Observations(recordings=[Recording(group="g", source="test")], recording=np.zeros(len(time), int),
+                         agent=agent, time=time, x=x, y=y, tau=tau, heading=heading,
+                         node_labels=node_labels or {}, graph_labels=graph_labels or {}, robot_code=INFO.robot_code)
+    out = []
+    for w in cut_windows(table, spec):
+        w.scenario.meta = {"agents": w.agents}
+        out.append(w.scenario.validate(INFO))
+    return out
+
+
 def cut(cols, spec, tau=None, **kw):
     tau = np.zeros(len(cols["time"]), int) + 1 if tau is None else tau
-    return list(cut_windows(INFO, spec, "g", cols["agent"], cols["time"], cols["x"], cols["y"], tau,
-                            heading=cols["heading"], **kw))
+    return windows(cols["agent"], cols["time"], cols["x"], cols["y"], tau, spec, heading=cols["heading"], **kw)
 
 
 def test_linear_positions_shortest_arc_headings_and_window_grid():
@@ -185,8 +197,8 @@ def test_native_rate_reproduces_observations(n, t, seed):
     h = rng.uniform(-np.pi, np.pi, size=(n, t))
     a, k = np.nonzero(seen)
     times = 10.0 + k * 0.5
-    ws = list(cut_windows(INFO, WindowSpec(duration=t * 0.5, rate=2, stride=100, max_gap=0.6), "g",
-                          a, times, xy[a, k, 0], xy[a, k, 1], np.ones(a.size, int), heading=h[a, k]))
+    ws = windows(a, times, xy[a, k, 0], xy[a, k, 1], np.ones(a.size, int),
+                 WindowSpec(duration=t * 0.5, rate=2, stride=100, max_gap=0.6), heading=h[a, k])
     assert len(ws) == 1
     w = ws[0]
     assert w.t0 == 10.0

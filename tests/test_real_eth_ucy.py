@@ -9,16 +9,18 @@ import numpy as np
 import pytest
 
 from stars.cli import main
+from stars.commands.datadir import missing_data_message, real_dir
 from stars.datasets import eth_ucy as eu
-from stars.datasets import realdata
+from stars.datasets.grid import to_grid
+from stars.datasets.table import recording_rows
 from stars.errors import UserError
 from stars.vocab import SAME_GROUP
 
-REAL = realdata.real_dir()
-FOUR = realdata.real_dir("eth_ucy")
-OPENTRAJ = realdata.real_dir("opentraj_ethucy")
+REAL = real_dir()
+FOUR = real_dir("eth_ucy")
+OPENTRAJ = real_dir("opentraj_ethucy")
 needs_data = pytest.mark.skipif(FOUR is None or OPENTRAJ is None,
-                                reason=realdata.missing_data_message("eth_ucy"))
+                                reason=missing_data_message("eth_ucy"))
 
 
 def write_four(path: Path, rows):
@@ -63,12 +65,13 @@ def test_opentraj_grid_restarting_at_another_phase_after_a_gap(tmp_path):
     sc = eu.read_obsmat(write_obsmat(tmp_path / "seq_eth", rows))
     assert sc.frame_step == 6 and sc.scene == "eth"
     np.testing.assert_allclose(sc.times, np.array([0, 6, 12, 40, 46]) / 6 * 0.4)
-    rs = eu.resample_scene(sc, 2.5)
-    t = np.arange(rs.valid.shape[1]) * 0.4
-    assert rs.valid[0, t <= 0.8 + 1e-9].all() and not rs.valid[0, (t > 0.8 + 1e-9) & (t < 40 / 6 * 0.4 - 1e-9)].any()
+    table = eu.to_table([sc])
+    tracks, valid = to_grid(table, recording_rows(table)[0], 2.5, table.recordings[0].max_gap).dense()
+    t = np.arange(valid.shape[1]) * 0.4
+    assert valid[0, t <= 0.8 + 1e-9].all() and not valid[0, (t > 0.8 + 1e-9) & (t < 40 / 6 * 0.4 - 1e-9)].any()
     # positions on the new phase are interpolated between the two annotations
-    k = np.flatnonzero(rs.valid[0] & (t > 2.0))
-    np.testing.assert_allclose(rs.tracks[0, k, 0], 0.1 * (t[k] / 0.4 * 6), atol=1e-5)
+    k = np.flatnonzero(valid[0] & (t > 2.0))
+    np.testing.assert_allclose(tracks[0, k, 0], 0.1 * (t[k] / 0.4 * 6), atol=1e-5)
 
 
 def test_groups_file_gives_pair_labels_for_every_pair(tmp_path):

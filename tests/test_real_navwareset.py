@@ -11,12 +11,18 @@ import numpy as np
 import pytest
 
 from stars.cli import main
+from stars.commands.datadir import missing_data_message, real_dir
 from stars.datasets import navwareset as nv
-from stars.datasets import realdata
+from stars.datasets import navwareset_metrics as nm
+from stars.datasets.grid import to_grid
+from stars.datasets.table import Observations, Recording, recording_rows
+from stars.datasets.windows import WindowSpec, cut_windows
+from stars.labels import robot_metrics
+from stars.record import Scenario
 from stars.vocab import ACTIONS
 
-NAV = realdata.real_dir("navwareset")
-needs_data = pytest.mark.skipif(NAV is None, reason=realdata.missing_data_message("navwareset"))
+NAV = real_dir("navwareset")
+needs_data = pytest.mark.skipif(NAV is None, reason=missing_data_message("navwareset"))
 
 T0 = 1_730_817_548_102_506_496  # a real NavWareSet start time (ns)
 LABELS = [(1, "frontal_approach", "hsr", "compliant"), (6, "circular_crossing", "jackal", "non_compliant")]
@@ -72,31 +78,45 @@ def write_format2(root: Path, scene: int, times, robot, people, name=None) -> Pa
 # --------------------------------------------------------------------------- helpers
 
 
-def test_resample_timestamps_interpolates_jittered_samples_and_never_bridges_gaps():
+def one_agent_grid(t, x, y, h, rate, max_gap=0.5):
+    """One agent's rows on its grid (the importers' resampling): ``(tracks [K, 3], valid [K])``."""
+    table = Observations(recordings=[Recording("g", "test")], recording=np.zeros(len(t), int), agent=["a"] * len(t),
+                         time=t, x=x, y=y, tau=np.ones(len(t), int), heading=h)
+    tracks, valid = to_grid(table, recording_rows(table)[0], rate, max_gap).dense()
+    return tracks[0], valid[0]
+
+
+def test_resampling_interpolates_jittered_samples_and_never_bridges_gaps():
     t = np.array([0.0, 0.09, 0.21, 0.3])
-    vals = np.stack([2 * t, -t, np.zeros(4)], -1)[None]          # linear motion: exact at any time
-    out, ok = realdata.resample_timestamps(t, vals, np.ones((1, 4), bool), 10.0)
-    assert ok.all() and out.shape == (1, 4, 3)
-    np.testing.assert_allclose(out[0, :, 0], [0.0, 0.2, 0.4, 0.6], atol=1e-12)
-    np.testing.assert_allclose(out[0, :, 1], [0.0, -0.1, -0.2, -0.3], atol=1e-12)
+    out, ok = one_agent_grid(t, 2 * t, -t, np.zeros(4), 10.0)      # linear motion: exact at any time
+    assert ok.all() and out.shape == (4, 3)
+    np.testing.assert_allclose(out[:, 0], [0.0, 0.2, 0.4, 0.6], atol=1e-6)
+    np.testing.assert_allclose(out[:, 1], [0.0, -0.1, -0.2, -0.3], atol=1e-6)
     t = np.array([0.0, 0.1, 0.9, 1.0])
-    out, ok = realdata.resample_timestamps(t, np.zeros((1, 4, 3)), np.ones((1, 4), bool), 10.0, max_gap=0.5)
-    assert ok[0].tolist() == [True, True] + [False] * 7 + [True, True]
+    out, ok = one_agent_grid(t, np.zeros(4), np.zeros(4), np.zeros(4), 10.0, max_gap=0.5)
+    assert ok.tolist() == [True, True] + [False] * 7 + [True, True]
 
 
-def test_resample_heading_takes_the_short_way_round():
-    t = np.array([0.0, 0.2])
-    vals = np.array([[[0, 0, math.pi - 0.1], [0, 0, -math.pi + 0.1]]])
-    out, _ = realdata.resample_timestamps(t, vals, np.ones((1, 2), bool), 10.0, angle_channels=(2,))
-    assert abs(abs(out[0, 1, 2]) - math.pi) < 1e-9                # through pi, not through 0
+def test_resampled_heading_takes_the_short_way_round():
+    out, _ = one_agent_grid(np.array([0.0, 0.2]), np.zeros(2), np.zeros(2),
+                            np.array([math.pi - 0.1, -math.pi + 0.1]), 10.0)
+    assert abs(abs(out[1, 2]) - math.pi) < 1e-6                     # through pi, not through 0
 
 
-def test_window_starts_cover_the_track():
-    assert realdata.window_starts(100, 40, 20).tolist() == [0, 20, 40, 60]
-    assert realdata.window_starts(101, 40, 20).tolist() == [0, 20, 40, 60, 61]  # tail window
-    assert realdata.window_starts(30, 40, 20).tolist() == [0]                  # padded window
-    tr, ok = realdata.cut(np.ones((2, 30, 3), np.float32), np.ones((2, 30), bool), 0, 40)
-    assert tr.shape == (2, 40, 3) and ok[:, :30].all() and not ok[:, 30:].any()
+def test_windows_cover_the_track_end_aligned_and_padded():
+    spec = WindowSpec(duration=40, rate=1, stride=20, align_end=True, pad=True, keep_absent=True)
+
+    def starts(steps):
+        t = np.arange(float(steps))
+        table = Observations(recordings=[Recording("g", "test")], recording=np.zeros(2 * steps, int),
+                             agent=["a"] * steps + ["b"] * steps, time=np.r_[t, t], x=np.r_[t, t],
+                             y=np.r_[0 * t, 0 * t + 1], tau=np.ones(2 * steps, int))
+        return [(w.start, w.scenario.valid) for w in cut_windows(table, spec)]
+
+    assert [s for s, _ in starts(100)] == [0, 20, 40, 60]
+    assert [s for s, _ in starts(101)] == [0, 20, 40, 60, 61]        # tail window
+    ((s, valid),) = starts(30)                                       # padded window
+    assert s == 0 and valid.shape == (2, 40) and valid[:, :30].all() and not valid[:, 30:].any()
 
 
 # --------------------------------------------------------------------------- formats
@@ -182,23 +202,52 @@ def test_published_metric_rules_on_a_hand_computed_track():
     tracks = np.zeros((2, 101, 3))
     tracks[0, :, 0] = x
     tracks[1, :, :2] = [5.0, 0.5]
-    m = nv.track_metrics(tracks, np.ones((2, 101), bool), 10.0)
-    assert m["path"] == pytest.approx(10.0) and m["duration"] == pytest.approx(10.0)
+    m = robot_metrics(tracks, np.ones((2, 101), bool), 0, 10.0)
+    assert m["path_length"] == pytest.approx(10.0) and m["duration"] == pytest.approx(10.0)
     # clearance = d - 0.4 < 0.5  <=>  d < 0.9  <=>  |x - 5| < sqrt(0.81 - 0.25) = 0.748: x = 4.3 .. 5.7
-    assert m["psc"] == pytest.approx(100 * 15 / 101)
-    assert m["dmin"] == pytest.approx(0.1)
+    assert m["psc_violation_pct"] == pytest.approx(100 * 15 / 101)
+    assert m["min_clearance"] == pytest.approx(0.1)
 
 
-def test_stitched_windows_give_back_the_resampled_track(tmp_path):
+def test_a_track_where_nobody_is_seen_has_no_psc_but_counts_as_0_in_the_published_mean():
+    x = np.linspace(0.0, 10.0, 101)
+    tracks = np.zeros((2, 101, 3))
+    tracks[0, :, 0] = x
+    tracks[1, :, :2] = [5.0, 0.5]
+    seen = np.ones((2, 101), bool)
+    nobody = seen.copy()
+    nobody[1] = False
+    m = robot_metrics(tracks, nobody, 0, 10.0)
+    assert math.isnan(m["psc_violation_pct"]) and math.isnan(m["min_clearance"])    # undefined, not 0
+    # The notebook sets such a track's PSC to 0 and keeps it in the group's mean, and leaves its
+    # minimum distance out of the DHmin mean: two tracks, one with the person, one without.
+    meta = {"track_steps": 101, "start_step": 0}
+    labels = {"scenario": 0, "robot_model": 0, "behaviour": 0}
+    wins = [Scenario(tau=[0, 1], tracks=tracks, valid=v, graph_labels=labels, rate=10.0,
+                     meta={"source": src, **meta}) for src, v in (("a.csv", seen), ("b.csv", nobody))]
+    g = nm.group_metrics(wins)[(0, 0, 0)]
+    assert g["tracks"] == 2
+    assert g["PSC"] == pytest.approx(100 * 15 / 101 / 2)
+    assert g["DHmin"] == pytest.approx(0.1)
+    assert g["PLavg"] == pytest.approx(10.0) and g["Vavg"] == pytest.approx(1.0)
+
+
+def test_stitched_windows_give_back_the_track_resampled_linearly(tmp_path):
     write_labels(tmp_path)
     rows = [(T0 + k * 100_000_000 + (k % 3) * 7_000_000, 0.05 * k, 0.01 * k * k, 1, 5.0 - 0.03 * k, 0.0, 3.0)
             for k in range(137)]
-    p = write_format1(tmp_path, 1, rows)
+    write_format1(tmp_path, 1, rows)
     _, scen, _ = nv.load(tmp_path, rate=5.0, window=8.0, stride=4.0, labels=False)
     assert len(scen) > 1
-    (tr, ok, _, _), = nv.stitch(scen).values()
-    ref, ref_ok = nv.track_arrays(nv.read_track(p), 5.0)
-    assert np.array_equal(ok, ref_ok) and np.allclose(tr, ref)
+    (tr, ok, _, _), = nm.stitch(scen).values()
+    t = np.array([(r[0] - T0) * 1e-9 for r in rows])
+    grid = np.arange(ok.shape[1]) / 5.0
+    assert ok.shape[1] == int(t[-1] * 5) + 1 and ok.all()
+    # numpy's own linear interpolation of the rows at the grid times, for robot and person
+    np.testing.assert_allclose(tr[0, :, 0], np.interp(grid, t, [r[4] for r in rows]), atol=1e-5)
+    np.testing.assert_allclose(tr[1, :, 0], np.interp(grid, t, [r[1] for r in rows]), atol=1e-5)
+    np.testing.assert_allclose(tr[1, :, 1], np.interp(grid, t, [r[2] for r in rows]), atol=1e-5)
+    np.testing.assert_allclose(tr[0, :, 2], 3.0, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- errors (exit 2)
@@ -293,7 +342,7 @@ def test_stratified_split_puts_every_scenario_and_behaviour_in_every_split(tmp_p
 @pytest.fixture(scope="module")
 def shipped():
     if NAV is None:
-        pytest.skip(realdata.missing_data_message("navwareset"))
+        pytest.skip(missing_data_message("navwareset"))
     return nv.load(NAV, labels=False)
 
 
@@ -315,10 +364,10 @@ def test_recomputed_robot_metrics_within_10_percent_of_published(shipped, tmp_pa
     write_store(tmp_path / "nav.h5", info, scen)
     with Store(tmp_path / "nav.h5") as st:
         back = [st[i] for i in range(len(st))]
-    rows = nv.compare(back, NAV / "NavWareSet_Quantitative_Analysis_Results.csv")
+    rows = nm.compare(back, NAV / "NavWareSet_Quantitative_Analysis_Results.csv")
     assert len(rows) == 20 and all(r["tracks"] > 0 for r in rows)
     worst = {(r["scenario"], r["robot"], r["behaviour"], m): abs(r[m + "_rel_err"])
-             for r in rows for m in nv.METRICS}
+             for r in rows for m in nm.METRICS}
     bad = {k: v for k, v in worst.items() if not v < 0.10}
     assert not bad, bad
 

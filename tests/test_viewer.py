@@ -454,13 +454,13 @@ def test_live_renderer_rejects_mismatched_types():
 # --------------------------------------------------------------------------- real data
 
 def test_view_real_navwareset_scene(tmp_path):
+    from stars.commands.datadir import missing_data_message, real_dir
     from stars.datasets import navwareset as nv
-    from stars.datasets import realdata
     from stars.store import write_store
 
-    root = realdata.real_dir("navwareset")
+    root = real_dir("navwareset")
     if root is None:
-        pytest.skip(realdata.missing_data_message("navwareset"))
+        pytest.skip(missing_data_message("navwareset"))
     info, windows, _ = nv.load(root, scenes=[1], labels=True)
     store = tmp_path / "nav.h5"
     write_store(store, info, windows)

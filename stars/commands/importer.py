@@ -4,6 +4,11 @@ Formats: ``csv`` (:mod:`stars.datasets.csv`), ``navwareset`` (:mod:`stars.datase
 ``eth-ucy`` (:mod:`stars.datasets.eth_ucy`). Each format module provides
 ``add_arguments(parser)`` and ``run(args) -> int``; a module missing from this build makes
 its format answer "not available" instead of failing the whole verb.
+
+A real-data format whose folder argument is left out (``_default_data`` set by
+``stars.datasets.realdata.add_common_arguments``) reads the shared data
+(``stars.commands.datadir``: ``$STARS_DATA_DIR`` or ``../shared/data``): the data location is
+resolved here, on the command line, never in the importers.
 """
 
 from __future__ import annotations
@@ -49,4 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     if args._import_run is None:
         raise UserError(f"format {args.format!r} is not available in this build ({args._import_why})")
+    default = getattr(args, "_default_data", None)
+    if default is not None and getattr(args, "dir", None) is None:
+        from stars.commands.datadir import resolve
+
+        args.dir = resolve(None, *([default] if default else []))
     return args._import_run(args)

@@ -6,7 +6,8 @@ One row per agent and time (a header row names the columns; order is free)::
 
 - ``group`` (or ``scene``): the unit of splitting (scene, recording, participant);
 - ``time``: seconds (any origin, irregular sampling allowed); ``agent``: an id, unique
-  within a group; ``x``, ``y``: metres in one world frame per group;
+  within a group; ``x``, ``y``: metres in one world frame per group (or, with
+  ``--frame robot``, relative to the robot; see :mod:`stars.datasets.frames`);
 - ``heading`` (optional): radians; an empty cell (or no column) derives the agent's heading
   from its motion;
 - ``type`` (optional, default ``human``): an agent type of the dataset's vocabulary
@@ -15,8 +16,10 @@ One row per agent and time (a header row names the columns; order is free)::
 - ``label_<name>``: a node label ``<name>`` (string classes, empty = none);
 - ``graph_<name>``: a graph label ``<name>`` (string classes, empty = none).
 
-Class vocabularies are the sorted distinct non-empty values of each label column. The file is
-cut into windows by :mod:`stars.datasets.windows` and written to a store.
+Class vocabularies are the sorted distinct non-empty values of each label column. Other
+columns are ignored, with a warning naming them. The file becomes one observation table
+(:mod:`stars.datasets.table`, one recording per group), cut into windows by
+:func:`stars.datasets.windows.cut_windows` and written to a store.
 """
 
 from __future__ import annotations
@@ -24,19 +27,27 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from stars.datasets.table import Observations, Recording
 from stars.datasets.windows import WindowSpec, cut_windows
 from stars.errors import UserError
 from stars.record import HUMAN, ROBOT, DatasetInfo
 
 REQUIRED = ("time", "agent", "x", "y")
+OPTIONAL = ("heading", "type", "split")
+FRAMES = ("world", "robot")
 
 
-def read_table(path: Path) -> tuple[list[str], dict[str, list[str]]]:
-    """Header and columns (lists of strings) of a CSV file; errors name the file."""
+def read_table(path: Path) -> tuple[list[str], dict[str, list[str]], np.ndarray]:
+    """Header, columns (lists of strings) and the line of every data row of a CSV file.
+
+    Errors name the file (and the line): unreadable, empty, duplicate column names, a row of
+    the wrong width, a NUL byte in a cell.
+    """
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.reader(f)
@@ -44,7 +55,11 @@ def read_table(path: Path) -> tuple[list[str], dict[str, list[str]]]:
                 header = [h.strip() for h in next(reader)]
             except StopIteration:
                 raise UserError(f"{path}: empty file (expected a header row)") from None
-            rows = [row for row in reader if row and any(c.strip() for c in row)]
+            rows, lines = [], []
+            for row in reader:
+                if row and any(c.strip() for c in row):
+                    rows.append(row)
+                    lines.append(reader.line_num)
     except FileNotFoundError:
         raise UserError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError, csv.Error) as e:
@@ -54,18 +69,17 @@ def read_table(path: Path) -> tuple[list[str], dict[str, list[str]]]:
     width = len(header)
     for k, row in enumerate(rows):
         if len(row) != width:
-            raise UserError(f"{path}: line {_line(k)}: {len(row)} fields, the header has {width}")
-    cols = {h: [row[c].strip() for row in rows] for c, h in enumerate(header)} if rows else {h: [] for h in header}
-    return header, cols
+            raise UserError(f"{path}: line {lines[k]}: {len(row)} fields, the header has {width}")
+        if any("\x00" in c for c in row):
+            col = next(h for h, c in zip(header, row, strict=True) if "\x00" in c)
+            raise UserError(f"{path}: line {lines[k]}: column {col!r}: a NUL byte in the cell")
+    if any("\x00" in h for h in header):
+        raise UserError(f"{path}: line 1: a NUL byte in the header")
+    cols = {h: [row[c].strip() for row in rows] for c, h in enumerate(header)}
+    return header, cols, np.asarray(lines, np.int64)
 
 
-def _line(k: int) -> int:
-    # Data row k (0-based) is on line k + 2 when no row is blank; blank rows are rare enough
-    # that this stays a good pointer.
-    return k + 2
-
-
-def _numbers(path: Path, name: str, values: list[str], allow_empty: bool = False) -> np.ndarray:
+def _numbers(path: Path, name: str, values: list[str], lines: np.ndarray, allow_empty: bool = False) -> np.ndarray:
     try:
         out = np.array([math.nan if (allow_empty and v == "") else float(v) for v in values], np.float64)
     except ValueError:
@@ -75,9 +89,9 @@ def _numbers(path: Path, name: str, values: list[str], allow_empty: bool = False
             try:
                 f = float(v) if not (allow_empty and v == "") else 0.0
             except ValueError:
-                raise UserError(f"{path}: line {_line(k)}: column {name!r}: {v!r} is not a number") from None
+                raise UserError(f"{path}: line {lines[k]}: column {name!r}: {v!r} is not a number") from None
             if not math.isfinite(f):
-                raise UserError(f"{path}: line {_line(k)}: column {name!r}: {v!r} is not a finite number")
+                raise UserError(f"{path}: line {lines[k]}: column {name!r}: {v!r} is not a finite number")
     return out
 
 
@@ -87,11 +101,18 @@ def _codes(values: list[str]) -> tuple[tuple[str, ...], np.ndarray]:
     return classes, np.array([index.get(v, -1) for v in values], np.int64)
 
 
-def load_csv(path, spec: WindowSpec, dataset: str | None = None,
-             agent_types: tuple[str, ...] = (ROBOT, HUMAN), skip_empty_groups: bool = False):
-    """Parse a STARS CSV: returns ``(info, windows iterator, splits-by-group or None)``."""
+def ignored_columns(header: list[str]) -> list[str]:
+    """Columns ``load_csv`` does not read (``scene`` beside ``group`` included)."""
+    group = "group" if "group" in header else "scene"
+    known = set(REQUIRED) | set(OPTIONAL) | {group}
+    return [h for h in header if h not in known and not (h[:6] in ("label_", "graph_") and len(h) > 6)]
+
+
+def read_observations(path, agent_types: tuple[str, ...] = (ROBOT, HUMAN)):
+    """Parse a STARS CSV into ``(table, node vocabs, graph vocabs, splits-by-group or None,
+    ignored columns)``; one recording per group, in order of first appearance."""
     path = Path(path)
-    header, cols = read_table(path)
+    header, cols, lines = read_table(path)
     group_col = "group" if "group" in cols else ("scene" if "scene" in cols else None)
     missing = [c for c in REQUIRED if c not in cols] + ([] if group_col else ["group (or scene)"])
     if missing:
@@ -99,77 +120,159 @@ def load_csv(path, spec: WindowSpec, dataset: str | None = None,
     n = len(cols["time"])
     if n == 0:
         raise UserError(f"{path}: no data rows")
-    t = _numbers(path, "time", cols["time"])
-    x = _numbers(path, "x", cols["x"])
-    y = _numbers(path, "y", cols["y"])
-    heading = _numbers(path, "heading", cols["heading"], allow_empty=True) if "heading" in cols else None
-    for k, a in enumerate(cols["agent"]):
-        if a == "":
-            raise UserError(f"{path}: line {_line(k)}: empty agent id")
+    t = _numbers(path, "time", cols["time"], lines)
+    x = _numbers(path, "x", cols["x"], lines)
+    y = _numbers(path, "y", cols["y"], lines)
+    heading = _numbers(path, "heading", cols["heading"], lines, allow_empty=True) if "heading" in cols else None
+    for name in ("agent", group_col):
+        for k, v in enumerate(cols[name]):
+            if v == "":
+                raise UserError(f"{path}: line {lines[k]}: empty {'agent id' if name == 'agent' else name}")
     groups = cols[group_col]
-    for k, g in enumerate(groups):
-        if g == "":
-            raise UserError(f"{path}: line {_line(k)}: empty {group_col}")
     type_index = {name: i for i, name in enumerate(agent_types)}
     types = cols.get("type") or [HUMAN] * n
     tau = np.empty(n, np.int64)
     for k, v in enumerate(types):
         code = type_index.get(v if v != "" else HUMAN)
         if code is None:
-            raise UserError(f"{path}: line {_line(k)}: unknown agent type {v!r} (known: {', '.join(agent_types)}; "
+            raise UserError(f"{path}: line {lines[k]}: unknown agent type {v!r} (known: {', '.join(agent_types)}; "
                             f"add types with --agent-types)")
         tau[k] = code
-
     node_vocabs, node_codes, graph_vocabs, graph_codes = {}, {}, {}, {}
     for h in header:
         if h.startswith("label_") and len(h) > 6:
             node_vocabs[h[6:]], node_codes[h[6:]] = _codes(cols[h])
         elif h.startswith("graph_") and len(h) > 6:
             graph_vocabs[h[6:]], graph_codes[h[6:]] = _codes(cols[h])
-
     split_by_group = None
     if "split" in cols:
         split_by_group = {}
         for k, (g, s) in enumerate(zip(groups, cols["split"], strict=True)):
             if s not in ("train", "val", "test"):
-                raise UserError(f"{path}: line {_line(k)}: split {s!r} is not train, val or test")
+                raise UserError(f"{path}: line {lines[k]}: split {s!r} is not train, val or test")
             if split_by_group.setdefault(g, s) != s:
-                raise UserError(f"{path}: line {_line(k)}: group {g!r} has two splits ({split_by_group[g]}, {s})")
+                raise UserError(f"{path}: line {lines[k]}: group {g!r} has two splits ({split_by_group[g]}, {s})")
+    g_names, g_first, g_inv = np.unique(np.asarray(groups, dtype=str), return_index=True, return_inverse=True)
+    order = np.argsort(g_first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    table = Observations(
+        recordings=[Recording(group=str(g_names[i]), source=str(path)) for i in order],
+        recording=rank[g_inv], agent=np.asarray(cols["agent"], dtype=str), time=t, x=x, y=y, tau=tau,
+        heading=heading, line=lines, node_labels=node_codes, graph_labels=graph_codes,
+        robot_code=agent_types.index(ROBOT))
+    return table, node_vocabs, graph_vocabs, split_by_group, ignored_columns(header)
 
+
+def _warn(msg: str) -> None:
+    print(f"warning: {msg}", file=sys.stderr)
+
+
+def _names(items, most: int = 10) -> str:
+    items = list(items)
+    return ", ".join(map(str, items[:most])) + (f", ... ({len(items)} in all)" if len(items) > most else "")
+
+
+def load_csv(path, spec: WindowSpec, dataset: str | None = None,
+             agent_types: tuple[str, ...] = (ROBOT, HUMAN), skip_empty_groups: bool = False,
+             frame: str = "world"):
+    """Parse a STARS CSV: returns ``(info, windows iterator, splits-by-group or None)``.
+
+    ``frame="robot"``: positions are relative to the group's robot (see
+    :mod:`stars.datasets.frames`) and are moved to its odometry frame first. Warnings (ignored
+    columns, skipped groups, classes in no window) go to stderr.
+    """
+    path = Path(path)
+    if frame not in FRAMES:
+        raise UserError(f"--frame: expected one of {list(FRAMES)}, got {frame!r}")
+    table, node_vocabs, graph_vocabs, split_by_group, ignored = read_observations(path, agent_types)
+    if ignored:
+        _warn(f"{path}: ignored column(s) {', '.join(map(repr, ignored))}: only label_<name> (node labels) and "
+              f"graph_<name> (graph labels) columns are read as labels, e.g. rename {ignored[0]!r} to "
+              f"'label_{ignored[0]}' or 'graph_{ignored[0]}'")
+    if spec.ego is not None and not (table.agent == str(spec.ego)).any():
+        raise UserError(f"{path}: --ego {spec.ego!r}: no such agent (agents: {_names(np.unique(table.agent))})")
+    if frame == "robot":
+        from stars.datasets.frames import robot_to_world
+
+        table = robot_to_world(table, spec.max_gap)
     info = DatasetInfo(
         name=dataset or path.stem, agent_types=agent_types, node_label_vocabs=node_vocabs,
         graph_label_vocabs=graph_vocabs, rate=float(spec.rate), window_steps=spec.num_steps,
         attrs={"source": "csv", "file": path.name, "window_s": spec.duration, "stride_s": spec.stride,
-               "ego": spec.ego, "k": spec.k, "ego_as_robot": spec.ego_as_robot},
+               "ego": spec.ego, "k": spec.k, "ego_as_robot": spec.ego_as_robot,
+               **({"frame": frame} if frame != "world" else {})},
     )
-    # Groups in order of first appearance; rows of each group by index.
-    g_names, g_first, g_inv = np.unique(np.asarray(groups, dtype=str), return_index=True, return_inverse=True)
-    order = np.argsort(g_first, kind="stable")
-    rows_by_group = np.argsort(g_inv, kind="stable")
-    bounds = np.searchsorted(g_inv[rows_by_group], np.arange(len(g_names) + 1))
-    agents = np.asarray(cols["agent"], dtype=str)
+    return info, _windows(path, table, spec, info, skip_empty_groups), split_by_group
 
-    def windows():
-        for gi in order:
-            rows = rows_by_group[bounds[gi]:bounds[gi + 1]]
-            count = 0
-            for sc in cut_windows(
-                info, spec, str(g_names[gi]), agents[rows], t[rows], x[rows], y[rows], tau[rows],
-                heading=None if heading is None else heading[rows],
-                node_labels={k: v[rows] for k, v in node_codes.items()},
-                graph_labels={k: v[rows] for k, v in graph_codes.items()},
-                meta={"source": path.name}, where=str(path),
-            ):
-                count += 1
-                yield sc
-            if count == 0 and not skip_empty_groups:
-                why = (f"ego agent {spec.ego!r} is never observed with another agent" if spec.ego is not None
-                       else "fewer than two agents observed together")
-                raise UserError(f"{path}: group {str(g_names[gi])!r}: no window of {spec.duration:g} s has "
-                                f"two agents ({why}, or the group is shorter than a window); "
-                                f"pass --skip-empty-groups to leave such groups out")
 
-    return info, windows(), split_by_group
+def _group_steps(table: Observations, rate: float) -> np.ndarray:
+    """``[G]`` grid steps of every group (``floor(span * rate) + 1``)."""
+    g = len(table.recordings)
+    lo, hi = np.full(g, np.inf), np.full(g, -np.inf)
+    np.minimum.at(lo, table.recording, table.time)
+    np.maximum.at(hi, table.recording, table.time)
+    return np.floor((hi - lo) * rate + 1e-6).astype(np.int64) + 1
+
+
+def _why_empty(table: Observations, spec: WindowSpec, r: int, steps: np.ndarray) -> str:
+    """Why group ``r`` gives no window."""
+    rows = table.recording == r
+    if spec.ego is not None and not (table.agent[rows] == str(spec.ego)).any():
+        return f"ego agent {spec.ego!r} is not in this group"
+    if steps[r] < spec.num_steps:
+        fits = "" if steps.min() == steps[r] else f"; --window {steps.min() / spec.rate:g} fits every group"
+        return (f"the group spans {steps[r] / spec.rate:g} s, shorter than the window: "
+                f"--window {steps[r] / spec.rate:g} fits it{fits}")
+    if spec.ego is not None:
+        return f"ego agent {spec.ego!r} is never observed with another agent"
+    return "fewer than two agents observed together"
+
+
+def _windows(path: Path, table: Observations, spec: WindowSpec, info: DatasetInfo, skip: bool):
+    steps = _group_steps(table, spec.rate)
+    n_groups = len(table.recordings)
+    skipped: list[int] = []
+    seen = {("node", k): np.zeros(len(v), bool) for k, v in info.node_label_vocabs.items()}
+    seen.update({("graph", k): np.zeros(len(v), bool) for k, v in info.graph_label_vocabs.items()})
+
+    def empty(r: int) -> None:
+        if not skip:
+            raise UserError(f"{path}: group {table.recordings[r].group!r}: no window of {spec.duration:g} s has two "
+                            f"agents ({_why_empty(table, spec, r, steps)}); pass --skip-empty-groups to leave such "
+                            f"groups out")
+        skipped.append(r)
+
+    last = -1
+    for w in cut_windows(table, spec):
+        for r in range(last + 1, w.recording):
+            empty(r)
+        last = w.recording
+        sc = w.scenario
+        sc.meta = {"source": path.name, "agents": w.agents}
+        for k, v in sc.node_labels.items():
+            seen["node", k][v[v >= 0]] = True
+        for k, v in sc.graph_labels.items():
+            if v >= 0:
+                seen["graph", k][v] = True
+        yield sc.validate(info, where=f"{path}: group {sc.group!r}, window at t={sc.t0:g} s")
+    for r in range(last + 1, n_groups):
+        empty(r)
+    if skipped:
+        names = [table.recordings[r].group for r in skipped]
+        if len(skipped) == n_groups:
+            raise UserError(f"{path}: no window to write: none of the {n_groups} group(s) gives a window of "
+                            f"{spec.duration:g} s with two agents seen together (group {names[0]!r}: "
+                            f"{_why_empty(table, spec, skipped[0], steps)})")
+        _warn(f"{path}: skipped {len(skipped)} group(s) that give no window: {_names(names)}")
+    vocabs = {("node", k): v for k, v in info.node_label_vocabs.items()}
+    vocabs.update({("graph", k): v for k, v in info.graph_label_vocabs.items()})
+    for (level, k), hit in seen.items():
+        if not hit.all():
+            gone = [c for c, h in zip(vocabs[level, k], hit, strict=True) if not h]
+            _warn(f"{path}: {level} label {k!r}: class(es) {_names(map(repr, gone))} in no window"
+                  + (" (rows only in skipped groups or outweighed in every window)" if skipped else
+                     " (outweighed in every window)"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -183,6 +286,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ego", default=None, help="agent id of the ego agent (node 0 of every window)")
     parser.add_argument("--k", type=int, default=None, help="keep only the K agents nearest the ego")
     parser.add_argument("--ego-as-robot", action="store_true", help="give the ego agent the robot type")
+    parser.add_argument("--frame", choices=FRAMES, default="world",
+                        help="world: x, y in one world frame per group (default); robot: the robot's rows are "
+                             "its odometry and everyone else is relative to it (docs/data-format.md)")
     parser.add_argument("--dataset", default=None, help="dataset name (default: the file's stem)")
     parser.add_argument("--agent-types", default="robot,human", help="agent type vocabulary (default robot,human)")
     parser.add_argument("--split", default="0.8,0.1,0.1", help="train,val,test fractions of groups")
@@ -190,12 +296,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split-method", choices=("exact", "hash"), default="exact",
                         help="exact: seeded permutation of groups; hash: per-group hash")
     parser.add_argument("--skip-empty-groups", action="store_true",
-                        help="leave out groups that give no window instead of failing")
+                        help="leave out groups that give no window instead of failing (they are named)")
 
 
 def run(args) -> int:
-    from stars.store import parse_fractions, write_store
+    from stars.datasets.realdata import check_seed
+    from stars.store import Store, parse_fractions, write_store
 
+    check_seed(args.split_seed, "--split-seed")
     types = tuple(s.strip() for s in args.agent_types.split(",") if s.strip())
     if ROBOT not in types:
         raise UserError(f"--agent-types: must include {ROBOT!r}, got {args.agent_types!r}")
@@ -203,15 +311,13 @@ def run(args) -> int:
                       stride=args.stride if args.stride is not None else args.window,
                       max_gap=args.max_gap, ego=args.ego, k=args.k, ego_as_robot=args.ego_as_robot)
     info, windows, split_by_group = load_csv(args.file, spec, dataset=args.dataset, agent_types=types,
-                                             skip_empty_groups=args.skip_empty_groups)
+                                             skip_empty_groups=args.skip_empty_groups, frame=args.frame)
     if split_by_group is not None:
         out = write_store(args.out, info, windows, splits=lambda groups: [split_by_group[g] for g in groups],
                           progress=True)
     else:
         out = write_store(args.out, info, windows, split_fractions=parse_fractions(args.split, "--split"),
                           seed=args.split_seed, split_method=args.split_method, progress=True)
-    from stars.store import Store
-
     with Store(out) as st:
         counts = {s: int((st.splits == s).sum()) for s in ("train", "val", "test")}
         print(f"wrote {len(st)} windows ({len(st.group_names)} groups; train {counts['train']}, "

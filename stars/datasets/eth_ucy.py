@@ -41,6 +41,9 @@ from pathlib import Path
 import numpy as np
 
 from stars.datasets import realdata
+from stars.datasets.pairs import unordered_pairs
+from stars.datasets.table import NOT_ANNOTATED, Observations, Recording
+from stars.datasets.windows import EGO_POLICIES, WindowSpec, cut_windows
 from stars.errors import UserError
 from stars.record import HUMAN, ROBOT, DatasetInfo, Scenario
 from stars.vocab import ACTIONS, NODE_LABEL_OBSERVED, SAME_GROUP
@@ -65,7 +68,8 @@ OPENTRAJ_SCENES = {"seq_eth": "eth", "seq_hotel": "hotel", "zara01": "zara01", "
                    "students03": "students003"}
 """OpenTraj folder -> scene."""
 GROUP_VOCAB = ("no", "yes")
-EGO_POLICIES = ("each", "central", "random")
+TYPES = (ROBOT, HUMAN)
+"""Agent types of the dataset (the ego pedestrian takes the robot type)."""
 COPIES = ("auto", "4col", "opentraj", "both")
 
 CITATION = ("ETH: Pellegrini, Ess, Schindler, van Gool, ICCV 2009; UCY: Lerner, Chrysanthou, "
@@ -222,61 +226,38 @@ def read_recording(copy: str, path: Path) -> SceneTracks:
 # --------------------------------------------------------------------------- windows
 
 
-@dataclass
-class ResampledScene:
-    scene: SceneTracks
-    tracks: np.ndarray
-    """``[P, K, 3]`` at the output rate."""
-    valid: np.ndarray
-    group_of: np.ndarray
-    """``[P]`` group index of each person, -1 alone or unknown."""
+def _id(v: float) -> str:
+    """A person id as an agent id: ``"12"`` for 12.0 (integers order numerically)."""
+    return str(int(v)) if float(v).is_integer() else repr(float(v))
 
 
-def resample_scene(sc: SceneTracks, rate: float) -> ResampledScene:
-    p, f = sc.valid.shape
-    tr = np.zeros((p, f, 3))
-    tr[..., :2] = sc.xy
-    # A missing annotation (gap above one step) is never bridged.
-    out, ok = realdata.resample_timestamps(sc.times, tr, sc.valid, rate, max_gap=1.5 * sc.step_seconds)
-    out[..., 2] = realdata.headings(out[..., :2], ok, rate)
-    gid = np.full(p, -1, dtype=np.int64)
-    if sc.groups:
-        index = {int(i): k for k, i in enumerate(sc.ids)}
-        for g, members in enumerate(sc.groups):
-            for m in members:
-                gid[index[m]] = g
-    return ResampledScene(scene=sc, tracks=out.astype(np.float32), valid=ok, group_of=gid)
-
-
-def _mean_distance(xy: np.ndarray, valid: np.ndarray, ref: np.ndarray, ref_valid: np.ndarray) -> np.ndarray:
-    """``[P]`` mean distance to ``ref [T, 2]`` over the steps both are seen (inf if never)."""
-    d = np.hypot(*(xy - ref[None]).transpose(2, 0, 1))
-    both = valid & ref_valid[None]
-    n = both.sum(axis=1)
-    s = np.where(both, d, 0.0).sum(axis=1)
-    return np.where(n > 0, s / np.maximum(n, 1), np.inf)
-
-
-def egos_of_window(xy: np.ndarray, valid: np.ndarray, policy: str, rng_key: tuple[int, ...]) -> np.ndarray:
-    """Indices of the ego(s) of one window among the people seen at every step."""
-    cand = np.flatnonzero(valid.all(axis=1))
-    if cand.size == 0:
-        return cand
-    if policy == "each":
-        return cand
-    if policy == "random":
-        rng = np.random.default_rng(np.random.SeedSequence(list(rng_key)))
-        return cand[[int(rng.integers(cand.size))]]
-    w = valid[..., None].astype(np.float64)
-    centroid = (xy * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1.0)              # [T, 2]
-    d = _mean_distance(xy[cand], valid[cand], centroid, valid.any(axis=0))
-    return cand[[int(np.argmin(d))]]
+def to_table(scenes: list[SceneTracks]) -> Observations:
+    """The recordings as one observation table: one recording per file (its annotation grid;
+    a missing annotation, a gap over 1.5 steps, is never bridged), everyone human, headings
+    from motion, and ``same_group`` memberships from OpenTraj's groups (4-column copy: not
+    annotated)."""
+    recs, parts = [], []
+    for r, sc in enumerate(scenes):
+        p, f = np.nonzero(sc.valid)
+        gid = np.full(sc.ids.size, -1 if sc.groups is not None else NOT_ANNOTATED, dtype=np.int64)
+        if sc.groups:
+            index = {int(i): k for k, i in enumerate(sc.ids)}
+            for g, members in enumerate(sc.groups):
+                for m in members:
+                    gid[index[m]] = g
+        parts.append((np.full(p.size, r), np.array([_id(v) for v in sc.ids], dtype=str)[p], sc.times[f],
+                      sc.xy[p, f, 0], sc.xy[p, f, 1], gid[p]))
+        recs.append(Recording(group=sc.scene, source=str(sc.path), max_gap=1.5 * sc.step_seconds))
+    rec, agent, t, x, y, gid = (np.concatenate(c) for c in zip(*parts, strict=True)) if parts else [np.zeros(0)] * 6
+    return Observations(recordings=recs, recording=rec, agent=agent, time=t, x=x, y=y,
+                        tau=np.full(len(t), TYPES.index(HUMAN)), robot_code=TYPES.index(ROBOT),
+                        pair_groups={SAME_GROUP: gid})
 
 
 def info_for(rate: float, window_steps: int, attrs: dict) -> DatasetInfo:
     return DatasetInfo(
         name="eth_ucy",
-        agent_types=(ROBOT, HUMAN),
+        agent_types=TYPES,
         node_attr_dim=0,
         node_label_vocabs={NODE_LABEL_OBSERVED: ACTIONS},
         pair_label_vocabs={SAME_GROUP: GROUP_VOCAB},
@@ -289,38 +270,6 @@ def info_for(rate: float, window_steps: int, attrs: dict) -> DatasetInfo:
 
 def _source(sc: SceneTracks) -> str:
     return sc.path.name if sc.copy == "4col" else f"{sc.path.parent.name}/{sc.path.name}"
-
-
-def window_of(rs: ResampledScene, start: int, ego: int, w: int, k: int, rate: float,
-              labels: bool, info: DatasetInfo) -> Scenario:
-    """The window at ``start`` with person ``ego`` as node 0 and its ``k`` nearest people."""
-    xy, ok = realdata.cut(rs.tracks, rs.valid, start, w)
-    d = _mean_distance(xy[..., :2], ok, xy[ego, :, :2], ok[ego])
-    d[ego] = np.inf
-    others = np.flatnonzero(np.isfinite(d))
-    others = others[np.argsort(d[others], kind="stable")][:k]
-    nodes = np.concatenate([[ego], others])
-    tracks, valid = xy[nodes], ok[nodes]
-    n = nodes.size
-    tau = np.full(n, info.type_code(HUMAN))
-    tau[0] = info.type_code(ROBOT)
-    obs = realdata.observed_labels(tracks, valid, 0, rate) if labels else np.full(n, -1, np.int64)
-    if rs.scene.groups is None:
-        pair = np.full((n, n), -1, dtype=np.int64)
-    else:
-        g = rs.group_of[nodes]
-        pair = ((g[:, None] == g[None, :]) & (g[:, None] >= 0)).astype(np.int64)
-        np.fill_diagonal(pair, -1)
-    sc = rs.scene
-    return Scenario(
-        tau=tau, tracks=tracks, valid=valid,
-        node_labels={NODE_LABEL_OBSERVED: obs},
-        pair_labels={SAME_GROUP: pair},
-        group=sc.scene, rate=rate, t0=float(start) / rate,
-        meta={"source": _source(sc),
-              "copy": sc.copy, "scene": sc.scene, "start_step": int(start),
-              "ids": [int(sc.ids[i]) for i in nodes], "ego_id": int(sc.ids[ego])},
-    )
 
 
 def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0, ego: str = "each",
@@ -337,74 +286,60 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
         raise UserError(f"--ego: expected one of {list(EGO_POLICIES)}, got {ego!r}")
     if k < 1:
         raise UserError(f"--k: must be at least 1, got {k}")
-    w = realdata.steps_of(window, rate, "--window")
-    st = realdata.steps_of(stride, rate, "--stride")
+    spec = WindowSpec(duration=window, rate=rate, stride=stride, ego_policy=ego, k=k, ego_as_robot=True,
+                      align_end=True, pad=True, max_windows=max_windows, seed=seed)
     recs = find_recordings(root, copy)
     loaded, seen = [], set()
     for c, p in recs:
         sc = read_recording(c, p)
         seen.add(sc.scene)
         if scenes is None or sc.scene in scenes:
-            loaded.append(resample_scene(sc, rate))
+            loaded.append(sc)
     unknown = sorted(set(scenes or ()) - seen)
     if unknown:
         raise UserError(f"--scenes: {unknown} not among the scenes found in {root}: {sorted(seen)}")
-    keys = []
-    for si, rs in enumerate(loaded):
-        for start in realdata.window_starts(rs.valid.shape[1], w, st):
-            xy, ok = realdata.cut(rs.tracks, rs.valid, int(start), w)
-            for e in egos_of_window(xy[..., :2], ok, ego, (seed, si, int(start))):
-                if (ok.any(axis=1).sum() >= 2):
-                    keys.append((si, int(start), int(e)))
-    total = len(keys)
-    if max_windows is not None and total > max_windows:
-        keep = np.sort(np.random.default_rng(seed).choice(total, size=max_windows, replace=False))
-        keys = [keys[i] for i in keep]
-    info = info_for(rate, w, {"ego": ego, "k": k, "copy": copy, "stride_s": stride,
-                              "max_windows": max_windows, "seed": seed,
-                              "recordings": [_source(rs.scene) for rs in loaded]})
-    it = keys
+    info = info_for(rate, spec.num_steps, {"ego": ego, "k": k, "copy": copy, "stride_s": stride,
+                                           "max_windows": max_windows, "seed": seed,
+                                           "recordings": [_source(sc) for sc in loaded]})
+    stats: dict = {}
+    it = cut_windows(to_table(loaded), spec, stats)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(keys, desc="eth-ucy", unit="window", file=sys.stderr)
-    out = [window_of(loaded[si], start, e, w, k, rate, labels, info).validate(
-        info, where=f"{loaded[si].scene.path} window at {start / rate:.1f} s, ego {loaded[si].scene.ids[e]:g}")
-        for si, start, e in it]
-    report = {"recordings": [(rs.scene.copy, str(rs.scene.path)) for rs in loaded],
-              "candidates": total, "windows": len(out)}
+        it = tqdm(it, desc="eth-ucy", unit="window", file=sys.stderr)
+    out = []
+    for w in it:
+        sc, s = loaded[w.recording], w.scenario
+        ids = [int(float(a)) for a in w.agents]
+        s.node_labels = {NODE_LABEL_OBSERVED: realdata.observed_labels(s.tracks, s.valid, 0, rate) if labels
+                         else np.full(s.num_agents, -1, np.int64)}
+        s.meta = {"source": _source(sc), "copy": sc.copy, "scene": sc.scene, "start_step": w.start,
+                  "ids": ids, "ego_id": ids[0]}
+        out.append(s.validate(info, where=f"{sc.path} window at {w.start / rate:.1f} s, ego {w.agents[0]}"))
+    report = {"recordings": [(sc.copy, str(sc.path)) for sc in loaded],
+              "candidates": stats.get("candidates", len(out)), "windows": len(out)}
     return info, out, report
 
 
 def pair_items(scenarios, name: str = SAME_GROUP) -> dict[str, np.ndarray]:
-    """The labelled unordered pairs of a pair label, for a pair probe.
-
-    Args:
-        scenarios: a sequence of :class:`Scenario` (e.g. ``[store[i] for i in range(len(store))]``).
-        name: the pair label.
+    """The labelled unordered pairs of a pair label, for a pair probe
+    (:func:`stars.datasets.pairs.unordered_pairs` over ``scenarios``).
 
     Returns:
         ``{"window": [E], "i": [E], "j": [E], "label": [E]}`` with ``i < j`` and ``label >= 0``
         (the label is symmetric, so each pair is counted once).
     """
-    out = {"window": [], "i": [], "j": [], "label": []}
-    for w, s in enumerate(scenarios):
-        lab = s.pair_labels.get(name)
-        if lab is None:
-            continue
-        i, j = np.nonzero(np.triu(lab >= 0, 1))
-        out["window"].append(np.full(i.size, w, np.int64))
-        out["i"].append(i)
-        out["j"].append(j)
-        out["label"].append(lab[i, j])
-    return {k: np.concatenate(v).astype(np.int64) if v else np.zeros(0, np.int64) for k, v in out.items()}
+    n = np.array([s.num_agents for s in scenarios], dtype=np.int64)
+    flat = [np.asarray(s.pair_labels.get(name, np.full((s.num_agents,) * 2, -1))).ravel() for s in scenarios]
+    w, i, j, y = unordered_pairs(n, np.concatenate(flat) if flat else np.zeros(0, np.int64), "scenarios", name)
+    return {"window": w, "i": i, "j": j, "label": y}
 
 
 # --------------------------------------------------------------------------- CLI
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0)
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="")
     parser.add_argument("--ego", choices=EGO_POLICIES, default="each",
                         help="who takes the robot slot: each person seen throughout the window in "
                              "turn (default), the most central, or a seeded random one per window")
@@ -420,12 +355,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    realdata.check_seed(args.seed)
     scenes = [s.strip() for s in args.scenes.split(",")] if args.scenes else None
     info, scenarios, report = load(
         args.dir, rate=args.rate, window=args.window, stride=args.stride, ego=args.ego, k=args.k,
         seed=args.seed, max_windows=args.max_windows or None, copy=args.copy,
         labels=not args.no_labels, scenes=scenes, progress=True)
-    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split)
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split,
+                            why_empty=f"no window of {args.window:g} s has an ego seen at every step with "
+                                      f"another person; try a shorter --window")
     counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
     for c, p in report["recordings"]:
         print(f"read {c} {p}")
@@ -479,11 +417,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dir", type=Path, nargs="?", default=None,
                    help="folder of the recordings (default: the shared data's real/)")
     a = p.parse_args(argv)
-    root = a.dir or realdata.real_dir()
-    if root is None:
-        print("error: " + realdata.missing_data_message(), file=sys.stderr)
-        return 2
     try:
+        root = a.dir
+        if root is None:  # a command line: the data location is resolved here
+            from stars.commands.datadir import resolve
+
+            root = resolve(None)
         print(format_summary(summary(root)))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -26,8 +26,9 @@ scene and overlapping time span (at least half of the Format-1 span) is kept onc
 participants whose spans overlap by half or more are the same trial and the later path is
 dropped. The shipped data has none of either; the rule is there for other copies.
 
-``python -m stars.datasets.navwareset STORE.h5 [--published CSV]`` prints the published-metric
-comparison for a store written by this importer.
+The rows become one observation table (:func:`to_table`) cut by
+:func:`stars.datasets.windows.cut_windows`. The published robot metrics are recomputed by
+:mod:`stars.datasets.navwareset_metrics` (``--check``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from stars.datasets import realdata
+from stars.datasets.table import Observations, Recording
+from stars.datasets.windows import WindowSpec, cut_windows
 from stars.errors import UserError
 from stars.record import HUMAN, ROBOT, DatasetInfo, Scenario
 from stars.vocab import ACTIONS, NODE_LABEL_OBSERVED
@@ -59,12 +62,12 @@ ROBOTS: tuple[str, ...] = ("hsr", "jackal")
 FORMAT1 = ("timestamp", "x", "y", "column", "robot_x", "robot_y", "robot_yaw_rad")
 FORMAT2 = ("timestamp", "robot_x", "robot_y", "robot_yaw_rad")
 LABEL_COLUMNS = ("scene", "scenario", "robot", "behaviour")
+TYPES = (ROBOT, HUMAN)
+"""Agent types of the dataset."""
 NAME = re.compile(r"track_scene(\d+)_(col(\d+)|all)_from_(\d+)_to_(\d+)\.csv$")
 
-CLEARANCE = 0.4
-"""Combined robot and human radii (m) the published metrics subtract from centre distances."""
-PSC_THRESHOLD = 0.5
-"""Personal-space threshold (m) on that clearance."""
+MAX_GAP = 0.5
+"""Seconds: a longer dropout of a participant is not interpolated across (10 Hz recordings)."""
 
 CITATION = ("Brayan, Deng, Alves Neto, Okunevich, Krajnik, Bremond, Yan: NavWareSet: A Dataset of "
             "Socially Compliant and Non-Compliant Robot Navigation, IJRR 2025; "
@@ -229,23 +232,10 @@ def deduplicate(tracks: list[Track]) -> tuple[list[Track], list[tuple[Path, str]
     return kept, dropped
 
 
-def track_arrays(track: Track, rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """The track resampled to ``rate``: ``tracks [1+P, K, 3]`` (robot first) and ``valid [1+P, K]``."""
-    t = (track.t_ns - track.t_ns[0]) * 1e-9
-    p, s = track.seen.shape
-    vals = np.zeros((1 + p, s, 3))
-    vals[0] = track.robot
-    vals[1:, :, :2] = track.people
-    seen = np.concatenate([np.ones((1, s), bool), track.seen], 0)
-    out, ok = realdata.resample_timestamps(t, vals, seen, rate, angle_channels=(2,))
-    out[1:, :, 2] = realdata.headings(out[1:, :, :2], ok[1:], rate)
-    return out.astype(np.float32), ok
-
-
 def info_for(rate: float, window_steps: int) -> DatasetInfo:
     return DatasetInfo(
         name="navwareset",
-        agent_types=(ROBOT, HUMAN),
+        agent_types=TYPES,
         node_attr_dim=0,
         node_label_vocabs={NODE_LABEL_OBSERVED: ACTIONS},
         graph_label_vocabs={"behaviour": BEHAVIOURS, "scenario": SCENARIOS, "robot_model": ROBOTS},
@@ -255,6 +245,33 @@ def info_for(rate: float, window_steps: int) -> DatasetInfo:
                "citation": CITATION, "licence": "MIT (sister repository); cite the paper",
                "robot_index": 0, "people_headings": "from motion"},
     )
+
+
+def to_table(tracks: list[Track], table: dict, root: Path) -> Observations:
+    """The tracks as one observation table: one recording per file (grid from its first
+    timestamp; gaps up to :data:`MAX_GAP` s bridged); agent ``0`` is the robot (its recorded
+    yaw), agents ``1..`` the participants (headings from motion)."""
+    recs, parts = [], []
+    robot, human = TYPES.index(ROBOT), TYPES.index(HUMAN)
+    for r, tr in enumerate(tracks):
+        t = (tr.t_ns - tr.t_ns[0]) * 1e-9
+        p, k = np.nonzero(tr.seen)
+        n = t.size + p.size
+        scenario, robot_model, behaviour = table[tr.scene]
+        parts.append({
+            "recording": np.full(n, r), "time": np.r_[t, t[k]],
+            "agent": np.r_[np.full(t.size, "0"), np.asarray(tr.participants).astype(str)[p]],
+            "x": np.r_[tr.robot[:, 0], tr.people[p, k, 0]], "y": np.r_[tr.robot[:, 1], tr.people[p, k, 1]],
+            "heading": np.r_[tr.robot[:, 2], np.full(p.size, np.nan)],
+            "tau": np.r_[np.full(t.size, robot), np.full(p.size, human)],
+            "behaviour": np.full(n, behaviour), "scenario": np.full(n, scenario), "robot_model": np.full(n, robot_model)})
+        recs.append(Recording(group=f"scene{tr.scene:02d}", source=str(tr.path), max_gap=MAX_GAP,
+                              declared={str(i): human for i in tr.participants}))
+    col = {k: np.concatenate([q[k] for q in parts]) if parts else np.zeros(0) for k in
+           ("recording", "time", "agent", "x", "y", "heading", "tau", "behaviour", "scenario", "robot_model")}
+    return Observations(recordings=recs, recording=col["recording"], agent=col["agent"], time=col["time"],
+                        x=col["x"], y=col["y"], tau=col["tau"], heading=col["heading"], robot_code=robot,
+                        graph_labels={k: col[k] for k in ("behaviour", "scenario", "robot_model")})
 
 
 def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0,
@@ -270,6 +287,10 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
 
     Returns:
         ``(info, scenarios, report)``; ``report`` counts files, formats and dropped duplicates.
+
+    Windows (:func:`stars.datasets.windows.cut_windows`) cover each track: one more window is
+    aligned to its end, a track shorter than a window gives one padded window, and every
+    window holds the robot and all the file's participants (seen or not).
     """
     root = Path(root)
     if not root.is_dir():
@@ -293,164 +314,33 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
         if unknown:
             raise UserError(f"--scenes: no track files for scene(s) {unknown} in {root}")
     kept, dropped = deduplicate(tracks)
-    w = realdata.steps_of(window, rate, "--window")
-    st = realdata.steps_of(stride, rate, "--stride")
-    info = info_for(rate, w)
+    spec = WindowSpec(duration=window, rate=rate, stride=stride, align_end=True, pad=True, keep_absent=True)
+    info = info_for(rate, spec.num_steps)
     out: list[Scenario] = []
-    it = kept
+    it = cut_windows(to_table(kept, table, root), spec)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(kept, desc="navwareset", unit="track", file=sys.stderr)
-    for tr in it:
-        arr, ok = track_arrays(tr, rate)
-        scenario, robot, behaviour = table[tr.scene]
-        n, k = ok.shape
-        tau = np.array([info.type_code(ROBOT)] + [info.type_code(HUMAN)] * (n - 1))
-        rel = str(tr.path.relative_to(root))
-        for start in realdata.window_starts(k, w, st):
-            x, v = realdata.cut(arr, ok, int(start), w)
-            if not (v.sum(axis=0) >= 2).any():
-                continue
-            obs = (realdata.observed_labels(x, v, 0, rate) if labels
-                   else np.full(n, -1, dtype=np.int64))
-            out.append(Scenario(
-                tau=tau, tracks=x, valid=v,
-                node_labels={NODE_LABEL_OBSERVED: obs},
-                graph_labels={"behaviour": behaviour, "scenario": scenario, "robot_model": robot},
-                group=f"scene{tr.scene:02d}", rate=rate, t0=float(start) / rate,
-                meta={"source": rel, "scene": tr.scene, "format": 1 if tr.kind == "col" else 2,
-                      "participants": tr.participants, "start_step": int(start),
-                      "track_steps": int(k), "track_start_ns": int(tr.t_ns[0])},
-            ).validate(info, where=f"{tr.path} window at {start / rate:.1f} s"))
+        it = tqdm(it, desc="navwareset", unit="window", file=sys.stderr)
+    for w in it:
+        tr, sc = kept[w.recording], w.scenario
+        sc.node_labels = {NODE_LABEL_OBSERVED: realdata.observed_labels(sc.tracks, sc.valid, 0, rate) if labels
+                          else np.full(sc.num_agents, -1, dtype=np.int64)}
+        sc.meta = {"source": str(tr.path.relative_to(root)), "scene": tr.scene, "format": 1 if tr.kind == "col" else 2,
+                   "participants": tr.participants, "start_step": w.start, "track_steps": w.grid_steps,
+                   "track_start_ns": int(tr.t_ns[0])}
+        out.append(sc.validate(info, where=f"{tr.path} window at {w.start / rate:.1f} s"))
     report = {"files": len(tracks), "format1": sum(t.kind == "col" for t in tracks),
               "format2": sum(t.kind == "all" for t in tracks),
               "dropped": [(str(p), why) for p, why in dropped], "windows": len(out)}
     return info, out, report
 
 
-# --------------------------------------------------------------------------- published metrics
-
-METRICS = ("Vavg", "PLavg", "PSC", "DHmin")
-PUBLISHED_COLUMNS = {"Vavg": "Vavg[1]", "PLavg": "PLavg (avg) [1]", "PSC": "PSC [2]",
-                     "DHmin": "DHmin avg [3]"}
-
-
-def stitch(scenarios) -> dict[str, tuple[np.ndarray, np.ndarray, tuple[int, int, int], float]]:
-    """Rebuild every source track from its windows: ``{source: (tracks, valid, labels, rate)}``.
-
-    Windows of one track sample the same grid, so overlapping windows agree and their union is
-    the whole resampled track.
-    """
-    out: dict = {}
-    for s in scenarios:
-        src = s.meta["source"]
-        if src not in out:
-            k = int(s.meta["track_steps"])
-            lab = (s.graph_labels["scenario"], s.graph_labels["robot_model"], s.graph_labels["behaviour"])
-            out[src] = (np.zeros((s.num_agents, k, 3), np.float32), np.zeros((s.num_agents, k), bool), lab, s.rate)
-        tr, ok, _, _ = out[src]
-        a = int(s.meta["start_step"])
-        b = min(a + s.num_steps, tr.shape[1])
-        sl = s.valid[:, : b - a]
-        tr[:, a:b][sl] = s.tracks[:, : b - a][sl]
-        ok[:, a:b] |= sl
-    return out
-
-
-def track_metrics(tracks: np.ndarray, valid: np.ndarray, rate: float) -> dict[str, float]:
-    """The published per-track quantities, by the authors' rules (NavWareSet-Quant notebook):
-
-    path length (sum of robot step lengths), duration (first to last robot sample), PSC (% of
-    steps with a person whose clearance ``max(0, d - 0.4)`` is under 0.5 m) and the track's
-    minimum clearance to a person.
-    """
-    r = tracks[0, :, :2].astype(np.float64)
-    rv = valid[0]
-    both = rv[1:] & rv[:-1]
-    path = float(np.hypot(*(r[1:] - r[:-1]).T)[both].sum())
-    idx = np.flatnonzero(rv)
-    duration = (idx[-1] - idx[0]) / rate if idx.size else 0.0
-    d = np.hypot(*(tracks[1:, :, :2] - r[None]).transpose(2, 0, 1))       # [P, T]
-    d = np.where(valid[1:] & rv[None], d, np.inf).min(axis=0)            # [T]
-    seen = np.isfinite(d)
-    clear = np.maximum(d[seen] - CLEARANCE, 0.0)
-    psc = float((clear < PSC_THRESHOLD).mean() * 100.0) if clear.size else 0.0
-    dmin = float(clear.min()) if clear.size else np.nan
-    return {"path": path, "duration": duration, "psc": psc, "dmin": dmin}
-
-
-def group_metrics(scenarios) -> dict[tuple[int, int, int], dict[str, float]]:
-    """Per (scenario, robot_model, behaviour): Vavg (total path / total duration), PLavg (mean
-    path length per track), PSC (mean over tracks, %), DHmin (mean over tracks of the minimum
-    clearance) and the number of tracks."""
-    per: dict[tuple[int, int, int], list[dict]] = {}
-    for tr, ok, lab, rate in stitch(scenarios).values():
-        per.setdefault(lab, []).append(track_metrics(tr, ok, rate))
-    out = {}
-    for lab, ms in per.items():
-        dist = sum(m["path"] for m in ms)
-        dur = sum(m["duration"] for m in ms)
-        out[lab] = {"Vavg": dist / dur if dur > 0 else 0.0,
-                    "PLavg": float(np.mean([m["path"] for m in ms])),
-                    "PSC": float(np.mean([m["psc"] for m in ms])),
-                    "DHmin": float(np.nanmean([m["dmin"] for m in ms])),
-                    "tracks": len(ms)}
-    return out
-
-
-def read_published(path: Path) -> dict[tuple[int, int, int], dict[str, float]]:
-    """``NavWareSet_Quantitative_Analysis_Results.csv`` keyed like :func:`group_metrics`."""
-    path = Path(path)
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    out = {}
-    for ln, r in enumerate(rows, start=2):
-        try:
-            sc = SCENARIOS.index(r["Scenario"].strip().lower().replace(" ", "_"))
-            rb = ROBOTS.index(r["Robot"].strip().lower())
-            bh = BEHAVIOURS.index(r["Robot Behavior"].strip().lower().replace("-", "_"))
-            out[(sc, rb, bh)] = {k: float(r[c]) for k, c in PUBLISHED_COLUMNS.items()}
-        except (KeyError, ValueError) as e:
-            raise UserError(f"{path}:{ln}: cannot read published metrics ({e})") from None
-    return out
-
-
-def compare(scenarios, published: Path) -> list[dict]:
-    """One row per published group: ours, theirs and the relative error of every metric."""
-    ours = group_metrics(scenarios)
-    rows = []
-    for key, ref in sorted(read_published(published).items()):
-        row = {"scenario": SCENARIOS[key[0]], "robot": ROBOTS[key[1]], "behaviour": BEHAVIOURS[key[2]]}
-        mine = ours.get(key)
-        row["tracks"] = mine["tracks"] if mine else 0
-        for m in METRICS:
-            row[m] = mine[m] if mine else float("nan")
-            row[m + "_published"] = ref[m]
-            row[m + "_rel_err"] = (row[m] - ref[m]) / ref[m] if ref[m] else float("nan")
-        rows.append(row)
-    return rows
-
-
-def format_table(rows: list[dict]) -> str:
-    """The comparison as a Markdown table (ours / published, relative error in %)."""
-    head = "| scenario | robot | behaviour | tracks | " + " | ".join(
-        f"{m} ours / published (err)" for m in METRICS) + " |"
-    lines = [head, "|" + "---|" * (4 + len(METRICS))]
-    for r in rows:
-        cells = [f"{r[m]:.3f} / {r[m + '_published']:.3f} ({100 * r[m + '_rel_err']:+.1f}%)" for m in METRICS]
-        lines.append(f"| {r['scenario']} | {r['robot']} | {r['behaviour']} | {r['tracks']} | " + " | ".join(cells) + " |")
-    worst = max((abs(r[m + "_rel_err"]) for r in rows for m in METRICS), default=float("nan"))
-    lines.append("")
-    lines.append(f"largest relative error: {100 * worst:.1f}%")
-    return "\n".join(lines)
-
-
 # --------------------------------------------------------------------------- CLI
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0)
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="navwareset")
     parser.add_argument("--scenes", type=str, default=None,
                         help="comma-separated scene numbers to import (default: all)")
     parser.add_argument("--stratify", choices=("scenario-behaviour", "none"), default="scenario-behaviour",
@@ -472,13 +362,15 @@ def _parse_scenes(text: str | None) -> list[int] | None:
 
 
 def run(args) -> int:
+    realdata.check_seed(args.seed)
     info, scenarios, report = load(args.dir, rate=args.rate, window=args.window, stride=args.stride,
                                    labels=not args.no_labels, scenes=_parse_scenes(args.scenes),
                                    progress=True)
     strata = None
     if args.stratify == "scenario-behaviour":
         strata = [(s.graph_labels["scenario"], s.graph_labels["behaviour"]) for s in scenarios]
-    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, strata=strata)
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, strata=strata,
+                            why_empty=f"no track of {args.dir} has two agents seen together")
     counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
     print(f"read {report['files']} files ({report['format1']} per participant, {report['format2']} 'all'); "
           f"dropped {len(report['dropped'])} duplicates")
@@ -492,29 +384,7 @@ def run(args) -> int:
         published = Path(args.dir) / "NavWareSet_Quantitative_Analysis_Results.csv"
         if not published.is_file():
             raise UserError(f"{published}: not found (needed by --check)")
+        from stars.datasets.navwareset_metrics import compare, format_table
+
         print(format_table(compare(scenarios, published)))
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print the published-metric comparison for an existing store."""
-    p = argparse.ArgumentParser(prog="python -m stars.datasets.navwareset",
-                                description="compare a NavWareSet store's robot metrics with the published table")
-    p.add_argument("store", type=Path)
-    p.add_argument("--published", type=Path, default=None,
-                   help="NavWareSet_Quantitative_Analysis_Results.csv (default: the shared data copy)")
-    a = p.parse_args(argv)
-    published = a.published or realdata.real_dir("navwareset", "NavWareSet_Quantitative_Analysis_Results.csv")
-    if published is None:
-        print("error: " + realdata.missing_data_message("navwareset"), file=sys.stderr)
-        return 2
-    from stars.store import Store
-
-    with Store(a.store) as st:
-        scenarios = [st[i] for i in range(len(st))]
-    print(format_table(compare(scenarios, published)))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

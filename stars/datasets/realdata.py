@@ -1,20 +1,17 @@
 """Shared pieces of the real-recording importers (NavWareSet, ETH/UCY).
 
-- locating the real data beside the project (``$STARS_DATA_DIR`` or ``../shared/data``), so
-  tests and commands find it without it ever being copied into the repository;
 - reading numeric text tables with errors that name the file and the line;
-- resampling irregularly timestamped tracks onto a uniform grid;
-- cutting long tracks into fixed-length windows that cover the whole track;
-- the observed-action labeller and the store writer, imported only when used.
+- the observed-action labeller and the store writer, imported only when used;
+- the options every real-data importer shares.
 
-Everything here is numpy and vectorised over agents and steps.
+Resampling and window cutting are :mod:`stars.datasets.windows` (the one path of every
+importer); where the data lives is for the command line to say (``stars.commands.datadir``).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,52 +19,6 @@ from pathlib import Path
 import numpy as np
 
 from stars.errors import UserError
-
-ENV_VAR = "STARS_DATA_DIR"
-"""Environment variable naming the data folder (the one holding ``real/``) or ``real/`` itself."""
-
-
-# --------------------------------------------------------------------------- locating data
-
-
-def repo_root() -> Path:
-    """The project checkout (two levels above ``stars/datasets``)."""
-    return Path(__file__).resolve().parents[2]
-
-
-def data_dir() -> Path | None:
-    """The shared data folder: ``$STARS_DATA_DIR`` if set, else ``<repo>/../shared/data``.
-
-    Returns ``None`` when neither exists (a fresh clone without the data).
-    """
-    env = os.environ.get(ENV_VAR)
-    candidates = [Path(env).expanduser()] if env else []
-    candidates.append(repo_root().parent / "shared" / "data")
-    for c in candidates:
-        if c.is_dir():
-            return c
-    return None
-
-
-def real_dir(*parts: str) -> Path | None:
-    """``<data>/real/<parts...>`` if it exists, else ``None``.
-
-    ``$STARS_DATA_DIR`` may point either at the folder that holds ``real/`` or at ``real/``.
-    """
-    base = data_dir()
-    if base is None:
-        return None
-    real = base / "real" if (base / "real").is_dir() else base
-    p = real.joinpath(*parts)
-    return p if p.exists() else None
-
-
-def missing_data_message(*parts: str) -> str:
-    """The skip/error message when a real-data folder is absent."""
-    where = "/".join(("real",) + parts)
-    return (f"real data {where} not found: set ${ENV_VAR} to the folder holding real/ "
-            f"or place it at {repo_root().parent / 'shared' / 'data'}")
-
 
 # --------------------------------------------------------------------------- reading tables
 
@@ -171,116 +122,6 @@ def _is_float(s: str) -> bool:
         return False
 
 
-# --------------------------------------------------------------------------- resampling
-
-
-def resample_timestamps(
-    t: np.ndarray,
-    values: np.ndarray,
-    valid: np.ndarray,
-    rate: float,
-    max_gap: float = 0.5,
-    angle_channels: Sequence[int] = (),
-) -> tuple[np.ndarray, np.ndarray]:
-    """Linear interpolation of irregularly timestamped samples onto ``k / rate`` (k = 0, 1, ...).
-
-    Args:
-        t: ``[S]`` increasing sample times in seconds (the grid starts at ``t[0]``).
-        values: ``[N, S, C]`` per-agent samples.
-        valid: ``[N, S]`` which samples exist.
-        rate: output rate (Hz).
-        max_gap: a grid point between two valid samples further apart than this (s) is invalid,
-            so long dropouts are never bridged.
-        angle_channels: channels interpolated along the shortest arc (headings).
-
-    Returns:
-        ``values [N, K, C]`` float64 and ``valid [N, K]`` with ``K = floor((t[-1] - t[0]) * rate) + 1``.
-    """
-    t = np.asarray(t, dtype=np.float64) - float(t[0])
-    values = np.asarray(values, dtype=np.float64)
-    valid = np.asarray(valid, dtype=bool)
-    n, s, c = values.shape
-    k = int(np.floor(t[-1] * rate + 1e-6)) + 1
-    grid = np.arange(k) / rate
-    # Per agent, the valid samples bracketing each grid point: index of the last valid sample at
-    # or before the grid time, and of the first valid sample at or after it.
-    idx = np.arange(s)
-    last = np.maximum.accumulate(np.where(valid, idx, -1), axis=1)            # [N, S]
-    nxt = np.minimum.accumulate(np.where(valid, idx, s)[:, ::-1], axis=1)[:, ::-1]
-    pos = np.searchsorted(t, grid, side="right") - 1                          # sample at/before
-    pos = np.clip(pos, 0, s - 1)
-    lo = last[:, pos]                                                         # [N, K]
-    after = np.clip(pos + 1, 0, s - 1)
-    exact = np.isclose(t[pos], grid, atol=1e-9, rtol=0)[None, :] & valid[:, pos]
-    hi = np.where(exact, pos[None, :], nxt[:, after])
-    ok = (lo >= 0) & (hi < s)
-    lo_c, hi_c = np.clip(lo, 0, s - 1), np.clip(hi, 0, s - 1)
-    t_lo, t_hi = t[lo_c], t[hi_c]
-    span = t_hi - t_lo
-    ok &= span <= max_gap + 1e-9
-    frac = np.where(span > 0, (grid[None, :] - t_lo) / np.where(span > 0, span, 1.0), 0.0)
-    frac = np.clip(frac, 0.0, 1.0)[..., None]
-    a = np.take_along_axis(values, lo_c[..., None], axis=1)
-    b = np.take_along_axis(values, hi_c[..., None], axis=1)
-    diff = b - a
-    for ch in angle_channels:
-        diff[..., ch] = np.arctan2(np.sin(diff[..., ch]), np.cos(diff[..., ch]))
-    out = a + frac * diff
-    for ch in angle_channels:
-        out[..., ch] = np.arctan2(np.sin(out[..., ch]), np.cos(out[..., ch]))
-    out = np.where(ok[..., None], out, 0.0)
-    return out, ok
-
-
-def headings(xy: np.ndarray, valid: np.ndarray, rate: float, min_speed: float = 0.15) -> np.ndarray:
-    """Headings from motion (``stars.graph.headings_from_motion``), with the step threshold
-    scaled to the rate: moving means at least ``min_speed`` m/s."""
-    from stars.graph import headings_from_motion
-
-    return headings_from_motion(xy, valid, min_step=min_speed / rate)
-
-
-# --------------------------------------------------------------------------- windows
-
-
-def window_starts(num_steps: int, window: int, stride: int) -> np.ndarray:
-    """Start steps of windows of ``window`` steps every ``stride`` steps over ``num_steps``.
-
-    Windows cover the whole track: if the strided windows stop short of the end, one more window
-    is aligned to the track's end; a track shorter than one window gives one window at 0 (the
-    caller pads it with invalid steps).
-    """
-    if window < 1 or stride < 1:
-        raise UserError(f"window and stride must be at least one step, got {window} and {stride}")
-    if num_steps <= window:
-        return np.zeros(1, dtype=np.int64)
-    starts = np.arange(0, num_steps - window + 1, stride, dtype=np.int64)
-    if starts[-1] + window < num_steps:
-        starts = np.append(starts, num_steps - window)
-    return starts
-
-
-def cut(tracks: np.ndarray, valid: np.ndarray, start: int, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """``tracks[:, start:start+window]`` padded with invalid steps where the track ends."""
-    n, t = valid.shape
-    out = np.zeros((n, window, tracks.shape[2]), dtype=np.float32)
-    ok = np.zeros((n, window), dtype=bool)
-    end = min(t, start + window)
-    out[:, : end - start] = tracks[:, start:end]
-    ok[:, : end - start] = valid[:, start:end]
-    return out, ok
-
-
-def steps_of(seconds: float, rate: float, what: str) -> int:
-    """Whole number of steps in ``seconds`` at ``rate``; a UserError if not positive."""
-    if not (rate > 0):
-        raise UserError(f"--rate must be positive, got {rate}")
-    n = int(round(seconds * rate))
-    if n < 1:
-        raise UserError(f"{what} of {seconds} s at {rate} Hz is less than one step")
-    return n
-
-
 # --------------------------------------------------------------------------- labels and store
 
 
@@ -309,19 +150,20 @@ def observed_labels(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rat
 
 
 def write(out: Path, info, scenarios: list, seed: int, fractions=(0.8, 0.1, 0.1),
-          strata: list | None = None) -> np.ndarray:
+          strata: list | None = None, why_empty: str = "") -> np.ndarray:
     """Write ``scenarios`` to the store ``out`` with splits assigned by ``Scenario.group``.
 
     With ``strata`` (one key per window, constant within a group), the groups of each stratum
     are split separately (``stars.store.assign_splits`` per stratum, seeded), so every split
     holds groups of every stratum that has at least three groups.
 
-    Returns the split of every window (``"train"``/``"val"``/``"test"``).
+    Returns the split of every window (``"train"``/``"val"``/``"test"``). ``why_empty``: the
+    reason given when there is no window.
     """
     from stars.store import assign_splits, write_store
 
     if not scenarios:
-        raise UserError("no windows to write (check the input folder and the window length)")
+        raise UserError(f"{out}: no window to write ({why_empty or 'check the input folder and the window length'})")
     groups = np.array([s.group for s in scenarios])
     if strata is None:
         splits = np.asarray(assign_splits(groups, fractions=tuple(fractions), seed=seed))
@@ -346,9 +188,21 @@ def split_fractions(text: str) -> tuple[float, float, float]:
     return f
 
 
-def add_common_arguments(parser, rate: float, window: float, stride: float) -> None:
-    """Options every real-data importer shares."""
-    parser.add_argument("dir", type=Path, help="folder of the recordings")
+def check_seed(seed: int, option: str = "--seed") -> int:
+    """A seed must be a non-negative integer (numpy refuses others with a traceback)."""
+    if int(seed) < 0:
+        raise UserError(f"{option}: must be a non-negative integer, got {seed}")
+    return int(seed)
+
+
+def add_common_arguments(parser, rate: float, window: float, stride: float, data: str) -> None:
+    """Options every real-data importer shares; ``data`` names the default folder under the
+    shared data's ``real/`` (resolved by the command line, ``stars.commands.datadir``)."""
+    where = f"real/{data}" if data else "real/"
+    parser.add_argument("dir", type=Path, nargs="?", default=None,
+                        help=f"folder of the recordings (default: {where} of the shared data: $STARS_DATA_DIR "
+                             f"or ../shared/data beside the project)")
+    parser.set_defaults(_default_data=data)
     parser.add_argument("--out", type=Path, required=True, help="store to write (.h5)")
     parser.add_argument("--rate", type=float, default=rate, help=f"output rate in Hz (default {rate})")
     parser.add_argument("--window", type=float, default=window,

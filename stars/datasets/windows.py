@@ -1,30 +1,31 @@
-"""Cut long per-agent tracks of one group (scene, recording) into fixed-duration windows.
+"""Cut an observation table into windows: the one windowing path of every importer.
 
-Shared by every importer (CSV, NavWareSet, ETH/UCY). Input is a table of observations, one
-row per agent and time, at any (possibly irregular) times. Each group is put once on a
-regular grid ``t_min + k / rate`` (``t_min`` = the group's first time):
+:func:`cut_windows` takes an :class:`~stars.datasets.table.Observations` table (CSV,
+NavWareSet and ETH/UCY all parse into one) and a :class:`WindowSpec`:
 
-- positions are linear between the two observations around a grid time, headings follow
-  the shortest arc; a grid time is valid only if it falls on an observation or between two
-  observations of the same agent at most ``max_gap`` seconds apart (never across a gap);
-- agents recorded without heading get headings from motion on that grid
-  (:func:`stars.graph.headings_from_motion`, threshold ``min_speed / rate`` metres per step,
-  so a standing person keeps the last heading);
-- row labels (node or graph) are carried as a step function (the label of the observation
-  at or before the grid time).
+1. **resampling** (:mod:`stars.datasets.grid`): each recording on its grid ``t0 + k / rate``;
+   positions linear and headings shortest-arc between the two observations around a grid time,
+   never across a gap longer than the gap tolerance; headings from motion where none was
+   recorded; row labels carried as a step function (the label at or before the grid time);
+2. **window starts**: windows of ``T = round(duration * rate)`` steps every
+   ``round(stride * rate)`` steps inside the grid; with ``align_end`` one more window ends at
+   the grid's last step when the strided ones stop short of it; with ``pad`` a recording
+   shorter than a window gives one window at its start, padded with invalid steps;
+3. **nodes**: the agents seen in the window (all the recording's agents with
+   ``keep_absent``). With an ego (``ego``: an agent id, seen in the window; or ``ego_policy``:
+   ``each`` agent seen at every step in turn, the ``central`` one, closest on average to the
+   centroid of everyone seen, or a ``random`` one, ``SeedSequence([seed, recording, start])``),
+   the ego is node 0 (robot-typed with ``ego_as_robot``), agents never seen together with it
+   are dropped, the others follow nearest first (mean distance over co-valid steps, ties in
+   agent order) and ``k`` keeps the ``k`` nearest. Without an ego, robot-type agents come
+   first, then the others in agent order (numeric when every id is an integer);
+4. a window is kept when two of its nodes are seen at a common step; ``max_windows`` keeps a
+   seeded uniform subset (``default_rng(seed)``), in order.
 
-Windows of ``T = round(duration * rate)`` steps start every ``round(stride * rate)`` steps
-(the stride is rounded to whole steps) and lie fully inside the group's grid. A window
-holds the agents valid at one step at least and is kept when two agents are observed at a
-common step. With an ego agent, windows are kept only where the ego is observed, the ego is
-node 0 (optionally typed as the robot), the agents never observed together with it are
-dropped, and the others follow nearest first (mean distance over co-valid steps); ``k``
-keeps only the ``k`` nearest. Without an ego, robot-type agents come first, then the others in
-agent-id order.
-
-A node label of a window is the most frequent label of that agent over its valid steps in
-the window (ties: the lower class index); a graph label is the most frequent over all agents
-and valid steps.
+A node label of a window is the most frequent label of that agent over its valid steps in the
+window (ties: the lower class), a graph label the most frequent over all nodes and valid
+steps; a pair label from ``pair_groups`` is 1 for two nodes of one group, 0 otherwise, -1 on
+the diagonal and for agents not annotated.
 """
 
 from __future__ import annotations
@@ -34,15 +35,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stars.datasets.grid import MAX_GRID_STEPS, Grid, max_gap_of, to_grid
+from stars.datasets.table import NOT_ANNOTATED, Observations, recording_rows
 from stars.errors import UserError
-from stars.record import DatasetInfo, Scenario
+from stars.record import Scenario
 
-_EPS_T = 1e-6  # seconds: two times closer than this are the same instant
+EGO_POLICIES = ("each", "central", "random")
 
 
 @dataclass
 class WindowSpec:
-    """How to cut a group's tracks into windows."""
+    """How to cut an observation table into windows."""
 
     duration: float
     """Window duration in seconds (``T = round(duration * rate)`` steps)."""
@@ -51,16 +54,31 @@ class WindowSpec:
     stride: float
     """Seconds between window starts (rounded to whole steps)."""
     max_gap: float | None = None
-    """Longest time (s) between two observations that is interpolated across; ``None``: 1.5
-    times the group's median observation interval."""
+    """Longest time (s) between two observations that is interpolated across; ``None``: the
+    recording's own, else 1.5 times its median observation interval."""
     min_speed: float = 0.15
     """Speed (m/s) below which an agent without a recorded heading counts as standing."""
     ego: str | None = None
     """Agent id of the ego agent (node 0 of every window); ``None`` for none."""
+    ego_policy: str | None = None
+    """Choose the ego per window among the agents seen at every step: ``each``, ``central``
+    or ``random`` (instead of a fixed ``ego``)."""
     k: int | None = None
     """Keep only the ``k`` agents nearest the ego (besides the ego); ``None`` keeps all."""
     ego_as_robot: bool = False
     """Give the ego agent the robot type (e.g. a pedestrian standing in for a robot)."""
+    align_end: bool = False
+    """Add a window aligned to the end of the grid when the strided ones stop short of it."""
+    pad: bool = False
+    """A recording shorter than a window gives one window, padded with invalid steps."""
+    keep_absent: bool = False
+    """Keep every agent of the recording in every window, even unseen in it."""
+    max_windows: int | None = None
+    """Keep at most this many windows (a seeded uniform subset, in order); ``None``: all."""
+    seed: int = 0
+    """Seed of the ``random`` ego policy and of the ``max_windows`` subset."""
+    max_grid_steps: int = MAX_GRID_STEPS
+    """Budget of agent-steps one recording may resample to; more is refused."""
 
     def __post_init__(self):
         for name in ("duration", "rate", "stride"):
@@ -71,8 +89,16 @@ class WindowSpec:
             raise UserError(f"max gap: must be positive seconds, got {self.max_gap}")
         if self.k is not None and int(self.k) < 1:
             raise UserError(f"k: must be at least 1, got {self.k}")
-        if self.k is not None and self.ego is None:
+        if self.ego_policy is not None and self.ego_policy not in EGO_POLICIES:
+            raise UserError(f"ego policy: expected one of {list(EGO_POLICIES)}, got {self.ego_policy!r}")
+        if self.ego is not None and self.ego_policy is not None:
+            raise UserError("ego: give an agent id or an ego policy, not both")
+        if self.k is not None and self.ego is None and self.ego_policy is None:
             raise UserError("k: keeping the nearest agents needs an ego agent (--ego ID)")
+        if self.max_windows is not None and int(self.max_windows) < 1:
+            raise UserError(f"max windows: must be at least 1, got {self.max_windows}")
+        if int(self.seed) < 0:
+            raise UserError(f"seed: must be a non-negative integer, got {self.seed}")
 
     @property
     def num_steps(self) -> int:
@@ -84,6 +110,21 @@ class WindowSpec:
     @property
     def stride_steps(self) -> int:
         return max(1, int(round(self.stride * self.rate)))
+
+
+@dataclass
+class Window:
+    """One cut window: its record (``meta`` empty, not yet validated) and where it came from."""
+
+    scenario: Scenario
+    recording: int
+    """Index of its recording in the table."""
+    start: int
+    """First step on the recording's grid."""
+    grid_steps: int
+    """Steps of the recording's grid."""
+    agents: list[str]
+    """Agent ids of the nodes, in node order."""
 
 
 def _mode(codes: np.ndarray, num_classes: int) -> np.ndarray:
@@ -99,199 +140,195 @@ def _mode(codes: np.ndarray, num_classes: int) -> np.ndarray:
     return out.reshape(lead)
 
 
-def _agent_order(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct agent ids (numeric order when all ids are integers) and each row's index."""
-    sid = np.asarray(ids).astype(str)
-    uniq, inv = np.unique(sid, return_inverse=True)
-    try:
-        as_int = np.array([int(u) for u in uniq])
-        order = np.argsort(as_int, kind="stable")
-        rank = np.empty_like(order)
-        rank[order] = np.arange(order.size)
-        return uniq[order], rank[inv]
-    except ValueError:
-        return uniq, inv
+@dataclass
+class _Dense:
+    """The grid entries of one window as dense arrays over its candidate agents."""
+
+    sel: np.ndarray
+    """``[n]`` agent ranks."""
+    xyh: np.ndarray
+    """``[n, T, 3]``."""
+    valid: np.ndarray
+    row: np.ndarray
+    """``[n, T]`` table row carried at each valid step (-1 elsewhere)."""
 
 
-def cut_windows(
-    info: DatasetInfo,
-    spec: WindowSpec,
-    group: str,
-    agent,
-    time,
-    x,
-    y,
-    tau,
-    heading=None,
-    node_labels: dict[str, np.ndarray] | None = None,
-    graph_labels: dict[str, np.ndarray] | None = None,
-    meta: dict | None = None,
-    where: str = "",
-) -> Iterator[Scenario]:
-    """Windows of one group as :class:`Scenario` records (validated against ``info``).
+def _dense(g: Grid, start: int, t: int, keep_absent: bool) -> _Dense:
+    if keep_absent:
+        sel = np.arange(g.rec.ids.size)
+    else:
+        sel = np.flatnonzero((g.first < start + t) & (g.last >= start))
+    base = sel * (g.num_steps + 1)
+    lo = np.searchsorted(g.key, base + start)
+    cnt = np.searchsorted(g.key, base + min(start + t, g.num_steps)) - lo
+    if not keep_absent:
+        sel, lo, cnt = sel[cnt > 0], lo[cnt > 0], cnt[cnt > 0]
+    n = sel.size
+    idx = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(int(cnt.sum()))
+    r, c = np.repeat(np.arange(n), cnt), g.step[idx] - start
+    xyh = np.zeros((n, t, 3))
+    valid = np.zeros((n, t), bool)
+    row = np.full((n, t), -1, np.int64)
+    xyh[r, c], valid[r, c], row[r, c] = g.xyh[idx], True, g.row[idx]
+    return _Dense(sel, xyh, valid, row)
 
-    Args:
-        info: the dataset (vocabularies; its ``agent_types`` give the meaning of ``tau``).
-        spec: duration, rate, stride, gap tolerance, ego and ``k``.
-        group: the group name (unit of splitting) given to every window.
-        agent, time, x, y, tau: ``[R]`` per observation: agent id, time (s), position (m),
-            type code (constant per agent).
-        heading: ``[R]`` radians or NaN; an agent with any NaN heading gets headings from motion.
-        node_labels, graph_labels: ``{name: [R] int}`` class codes per observation (-1 none).
-        meta: extra metadata for every window (``agents``, the ids of the nodes, is added).
-        where: prefix for error messages (e.g. the source file).
-    """
-    where = f"{where}: group {group!r}" if where else f"group {group!r}"
-    time = np.asarray(time, np.float64)
-    x = np.asarray(x, np.float64)
-    y = np.asarray(y, np.float64)
-    tau = np.asarray(tau, np.int64)
-    r = time.shape[0]
-    if not (x.shape == y.shape == tau.shape == (r,)):
-        raise UserError(f"{where}: agent, time, x, y and type need one entry per row")
-    bad = np.flatnonzero(~(np.isfinite(time) & np.isfinite(x) & np.isfinite(y)))
-    if bad.size:
-        raise UserError(f"{where}: row {bad[0]}: non-finite time or coordinates")
-    if r == 0:
-        return
-    heading = np.full(r, np.nan) if heading is None else np.asarray(heading, np.float64)
-    node_labels = {k: np.asarray(v, np.int64) for k, v in (node_labels or {}).items()}
-    graph_labels = {k: np.asarray(v, np.int64) for k, v in (graph_labels or {}).items()}
 
-    ids, inv = _agent_order(agent)
-    order = np.lexsort((time, inv))
-    inv, time, x, y, tau, heading = inv[order], time[order], x[order], y[order], tau[order], heading[order]
-    node_labels = {k: v[order] for k, v in node_labels.items()}
-    graph_labels = {k: v[order] for k, v in graph_labels.items()}
-    a = ids.size
-    first_row = np.searchsorted(inv, np.arange(a), side="left")
-    last_row = np.searchsorted(inv, np.arange(a), side="right") - 1
+def _starts(g: Grid, spec: WindowSpec) -> np.ndarray:
+    """Window starts that hold a valid step (the others could never be kept)."""
+    k_len, t, s = g.num_steps, spec.num_steps, spec.stride_steps
+    steps = np.unique(g.step)
+    if steps.size == 0:
+        return np.zeros(0, np.int64)
+    out = []
+    if k_len >= t:
+        m_max = (k_len - t) // s
+        m_lo = np.maximum(-((t - 1 - steps) // s), 0)       # ceil((k - t + 1) / s)
+        m_hi = np.minimum(steps // s, m_max)
+        ok = m_lo <= m_hi
+        m_lo, m_hi = m_lo[ok], m_hi[ok]
+        cnt = m_hi - m_lo + 1
+        m = np.repeat(m_lo, cnt) + (np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+        out.append(np.unique(m) * s)
+        if spec.align_end and k_len > t and m_max * s + t < k_len and steps[-1] >= k_len - t:
+            out.append(np.array([k_len - t]))
+    elif spec.pad:
+        out.append(np.zeros(1, np.int64))
+    return np.unique(np.concatenate(out)) if out else np.zeros(0, np.int64)
 
-    same = inv[1:] == inv[:-1]
-    dup = np.flatnonzero(same & (np.abs(time[1:] - time[:-1]) <= _EPS_T))
-    if dup.size:
-        raise UserError(f"{where}: agent {ids[inv[dup[0]]]!r} has two observations at time {time[dup[0]]:g}")
-    agent_tau = tau[first_row]
-    mixed = np.flatnonzero(tau != agent_tau[inv])
-    if mixed.size:
-        raise UserError(f"{where}: agent {ids[inv[mixed[0]]]!r} changes type between observations")
-    robot = info.robot_code
 
-    # Gap tolerance: 1.5 native intervals unless given.
-    dts = (time[1:] - time[:-1])[same]
-    max_gap = spec.max_gap
-    if max_gap is None:
-        max_gap = 1.5 * float(np.median(dts)) if dts.size else 1.0 / spec.rate
-    max_gap = max(max_gap, 0.0) + _EPS_T
+def _mean_distance(xy: np.ndarray, valid: np.ndarray, e: int) -> np.ndarray:
+    """``[n]`` mean distance to node ``e`` over the steps both are seen (inf if never)."""
+    co = valid & valid[e]
+    d = np.where(co, np.hypot(*(xy - xy[e]).transpose(2, 0, 1)), 0.0)
+    n_co = co.sum(axis=1)
+    return np.where(n_co > 0, d.sum(axis=1) / np.maximum(n_co, 1), np.inf)
 
-    # Every agent's span on the group grid.
-    t_min = float(time.min())
-    rate = float(spec.rate)
-    g_len = int(np.floor((time.max() - t_min) * rate + 1e-6)) + 1
-    k_lo = np.ceil((time[first_row] - t_min) * rate - 1e-6).astype(np.int64)
-    k_hi = np.floor((time[last_row] - t_min) * rate + 1e-6).astype(np.int64)
-    span = np.maximum(k_hi - k_lo + 1, 0)
-    l_max = int(span.max()) if a else 0
-    if l_max == 0:
-        return
 
-    # Queries: (agent, grid step) for every grid step inside an agent's span.
-    qa = np.repeat(np.arange(a), span)
-    qk = np.arange(qa.size) - np.repeat(np.cumsum(span) - span, span) + k_lo[qa]
-    qt = t_min + qk / rate
-    key_span = (time.max() - t_min) + 10.0 * (max_gap + 1.0)
-    keys = inv * key_span + (time - t_min)
-    lo = np.searchsorted(keys, qa * key_span + (qt - t_min) + _EPS_T, side="right") - 1
-    lo = np.clip(lo, first_row[qa], last_row[qa])
-    hi = np.minimum(lo + 1, last_row[qa])
-    t_a, t_b = time[lo], time[hi]
-    exact = np.abs(qt - t_a) <= _EPS_T
-    gap = t_b - t_a
-    ok = exact | ((hi > lo) & (gap <= max_gap) & (qt >= t_a) & (qt <= t_b + _EPS_T))
-    frac = np.where(exact | (gap <= 0), 0.0, (qt - t_a) / np.where(gap > 0, gap, 1.0))
-    frac = np.clip(frac, 0.0, 1.0)
-    qx = x[lo] + frac * (x[hi] - x[lo])
-    qy = y[lo] + frac * (y[hi] - y[lo])
-    dh = (heading[hi] - heading[lo] + np.pi) % (2 * np.pi) - np.pi
-    qh = (heading[lo] + frac * dh + np.pi) % (2 * np.pi) - np.pi
-
-    col = qk - k_lo[qa]
-    px = np.zeros((a, l_max), np.float64)
-    py = np.zeros((a, l_max), np.float64)
-    ph = np.zeros((a, l_max), np.float64)
-    pv = np.zeros((a, l_max), bool)
-    px[qa, col], py[qa, col], ph[qa, col], pv[qa, col] = qx, qy, qh, ok
-    has_heading = np.ones(a, bool)
-    np.logical_and.at(has_heading, inv, np.isfinite(heading))
-    if not has_heading.all():
-        from stars.graph import headings_from_motion
-
-        need = ~has_heading
-        hm = headings_from_motion(np.stack([px[need], py[need]], axis=-1), pv[need], spec.min_speed / rate)
-        ph[need] = hm
-    ph = np.where(pv, ph, 0.0)
-
-    def carried(codes):
-        out = np.full((a, l_max), -1, np.int64)
-        out[qa, col] = np.where(ok, codes[lo], -1)
-        return out
-
-    p_node = {k: carried(v) for k, v in node_labels.items()}
-    p_graph = {k: carried(v) for k, v in graph_labels.items()}
-
-    ego_idx = None
+def _egos(d: _Dense, xy: np.ndarray, spec: WindowSpec, ego_rank: int | None, key: tuple[int, int]) -> list:
+    """Positions (in ``d.sel``) of the window's ego(s); ``[None]`` without an ego."""
     if spec.ego is not None:
-        hit = np.flatnonzero(ids == str(spec.ego))
-        if hit.size == 0:
-            return
-        ego_idx = int(hit[0])
+        hit = np.flatnonzero(d.sel == ego_rank) if ego_rank is not None else []
+        return [int(hit[0])] if len(hit) else []
+    if spec.ego_policy is None:
+        return [None]
+    cand = np.flatnonzero(d.valid.all(axis=1))
+    if cand.size == 0 or spec.ego_policy == "each":
+        return [int(c) for c in cand]
+    if spec.ego_policy == "random":
+        rng = np.random.default_rng(np.random.SeedSequence([int(spec.seed), *key]))
+        return [int(cand[int(rng.integers(cand.size))])]
+    w = d.valid[..., None].astype(np.float64)
+    centroid = (xy * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1.0)
+    both = d.valid[cand] & d.valid.any(axis=0)
+    dist = np.where(both, np.hypot(*(xy[cand] - centroid).transpose(2, 0, 1)), 0.0)
+    n = both.sum(axis=1)
+    mean = np.where(n > 0, dist.sum(axis=1) / np.maximum(n, 1), np.inf)
+    return [int(cand[int(np.argmin(mean))])]
 
-    t_steps, stride = spec.num_steps, spec.stride_steps
-    steps = np.arange(t_steps)
-    extra_meta = dict(meta or {})
-    for start in range(0, g_len - t_steps + 1, stride):
-        sel = np.flatnonzero((span > 0) & (k_lo < start + t_steps) & (k_hi >= start))
-        if sel.size < 2:
-            continue
-        cols = start - k_lo[sel, None] + steps
-        inside = (cols >= 0) & (cols < span[sel, None])
-        cc = np.clip(cols, 0, l_max - 1)
-        rows = sel[:, None]
-        valid = pv[rows, cc] & inside
-        present = valid.any(axis=1)
-        sel, cc, valid = sel[present], cc[present], valid[present]
-        if ego_idx is not None:
-            pos_e = np.flatnonzero(sel == ego_idx)
-            if pos_e.size == 0:
-                continue
-            e = int(pos_e[0])
-            xy = np.stack([px[sel[:, None], cc], py[sel[:, None], cc]], axis=-1)
-            co = valid & valid[e]
-            dist = np.linalg.norm(xy - xy[e], axis=-1)
-            n_co = co.sum(axis=1)
-            mean_d = np.where(n_co > 0, (dist * co).sum(axis=1) / np.maximum(n_co, 1), np.inf)
-            mean_d[e] = -1.0
-            others = np.flatnonzero(np.isfinite(mean_d) & (mean_d >= 0))
-            others = others[np.argsort(mean_d[others], kind="stable")]
-            if spec.k is not None:
-                others = others[: int(spec.k)]
-            pick = np.concatenate([[e], others])
-        else:
-            pick = np.argsort(agent_tau[sel] != robot, kind="stable")
-        sel, cc, valid = sel[pick], cc[pick], valid[pick]
-        if not (valid.sum(axis=0) >= 2).any():
-            continue
-        rows = sel[:, None]
-        tracks = np.stack([px[rows, cc], py[rows, cc], ph[rows, cc]], axis=-1)
-        w_tau = agent_tau[sel].copy()
-        if ego_idx is not None and spec.ego_as_robot:
-            w_tau[0] = robot
-        nl = {k: _mode(np.where(valid, v[rows, cc], -1), len(info.node_label_vocabs[k]))
-              for k, v in p_node.items()}
-        gl = {k: int(_mode(np.where(valid, v[rows, cc], -1).reshape(1, -1), len(info.graph_label_vocabs[k]))[0])
-              for k, v in p_graph.items()}
-        sc = Scenario(tau=w_tau, tracks=tracks, valid=valid, node_labels=nl, graph_labels=gl,
-                      node_attrs=np.zeros((sel.size, info.node_attr_dim), np.float32),
-                      group=str(group), rate=rate, t0=t_min + start / rate,
-                      meta={**extra_meta, "agents": [str(i) for i in ids[sel]]})
-        yield sc.validate(info, where=f"{where}, window at t={t_min + start / rate:g} s")
+
+def _nodes(d: _Dense, xy: np.ndarray, e: int | None, spec: WindowSpec, agent_tau: np.ndarray,
+           robot: int) -> np.ndarray | None:
+    """Node order (positions in ``d.sel``), or ``None`` when the window is not kept."""
+    if e is None:
+        pick = np.argsort(agent_tau[d.sel] != robot, kind="stable")
+    else:
+        mean = _mean_distance(xy, d.valid, e)
+        mean[e] = np.inf
+        others = np.flatnonzero(np.isfinite(mean))
+        others = others[np.argsort(mean[others], kind="stable")]
+        if spec.k is not None:
+            others = others[: int(spec.k)]
+        pick = np.concatenate([[e], others]).astype(np.int64)
+    return pick if (d.valid[pick].sum(axis=0) >= 2).any() else None
+
+
+class _Cutter:
+    """Windows of one table under one spec (shared state of :func:`cut_windows`)."""
+
+    def __init__(self, table: Observations, spec: WindowSpec):
+        self.table, self.spec = table, spec
+        self.t = spec.num_steps
+        self.recs = recording_rows(table)
+        self.classes = {k: int(v.max()) + 1 if v.size else 0
+                        for k, v in {**table.node_labels, **table.graph_labels}.items()}
+
+    def grid(self, r: int) -> Grid:
+        rec, spec = self.recs[r], self.spec
+        gap = max_gap_of(self.table, rec, spec.max_gap, spec.rate)
+        return to_grid(self.table, rec, spec.rate, gap, spec.min_speed, spec.max_grid_steps)
+
+    def ego_rank(self, g: Grid) -> int | None:
+        if self.spec.ego is None:
+            return None
+        hit = np.flatnonzero(g.rec.ids == str(self.spec.ego))
+        return int(hit[0]) if hit.size else None
+
+    def keys(self, r: int, g: Grid) -> Iterator[tuple[int, int | None, _Dense, np.ndarray, np.ndarray]]:
+        """``(start, ego position, dense, xy, node order)`` of every kept window of a recording."""
+        if self.spec.ego is not None and self.ego_rank(g) is None:
+            return
+        robot = self.table.robot_code
+        for start in _starts(g, self.spec):
+            d = _dense(g, int(start), self.t, self.spec.keep_absent)
+            xy = d.xyh[..., :2].astype(np.float32).astype(np.float64)
+            for e in _egos(d, xy, self.spec, self.ego_rank(g), (r, int(start))):
+                pick = _nodes(d, xy, e, self.spec, g.rec.agent_tau, robot)
+                if pick is not None:
+                    yield int(start), e, d, xy, pick
+
+    def window(self, r: int, g: Grid, start: int, d: _Dense, pick: np.ndarray, has_ego: bool) -> Window:
+        table, spec = self.table, self.spec
+        sel, valid, row = d.sel[pick], d.valid[pick], d.row[pick]
+        tau = g.rec.agent_tau[sel].copy()
+        if has_ego and spec.ego_as_robot:
+            tau[0] = table.robot_code
+        safe = np.maximum(row, 0)
+        node = {k: _mode(np.where(valid, v[safe], -1), self.classes[k]) for k, v in table.node_labels.items()}
+        graph = {k: int(_mode(np.where(valid, v[safe], -1).reshape(1, -1), self.classes[k])[0])
+                 for k, v in table.graph_labels.items()}
+        first = safe[np.arange(sel.size), np.argmax(valid, axis=1)]
+        pair = {}
+        for k, v in table.pair_groups.items():
+            gid = np.where(valid.any(axis=1), v[first], NOT_ANNOTATED)
+            same = ((gid[:, None] == gid[None, :]) & (gid[:, None] >= 0)).astype(np.int64)
+            known = (gid[:, None] != NOT_ANNOTATED) & (gid[None, :] != NOT_ANNOTATED)
+            same = np.where(known, same, -1)
+            np.fill_diagonal(same, -1)
+            pair[k] = same
+        sc = Scenario(tau=tau, tracks=d.xyh[pick], valid=valid, node_labels=node, graph_labels=graph,
+                      pair_labels=pair, group=table.recordings[r].group, rate=float(spec.rate),
+                      t0=g.t0 + start / spec.rate)
+        return Window(sc, recording=r, start=start, grid_steps=g.num_steps, agents=[str(i) for i in g.rec.ids[sel]])
+
+
+def cut_windows(table: Observations, spec: WindowSpec, stats: dict | None = None) -> Iterator[Window]:
+    """The windows of ``table`` under ``spec``, recording by recording (module docstring).
+
+    ``stats`` (optional) receives ``candidates``: windows before the ``max_windows`` subset.
+    """
+    cut = _Cutter(table, spec)
+    if spec.max_windows is None:
+        n = 0
+        for r in range(len(cut.recs)):
+            g = cut.grid(r)
+            for start, e, d, _, pick in cut.keys(r, g):
+                n += 1
+                yield cut.window(r, g, start, d, pick, e is not None)
+        if stats is not None:
+            stats["candidates"] = n
+        return
+    grids = [cut.grid(r) for r in range(len(cut.recs))]
+    keys = [(r, start, None if e is None else int(d.sel[e]))
+            for r, g in enumerate(grids) for start, e, d, _, _ in cut.keys(r, g)]
+    if stats is not None:
+        stats["candidates"] = len(keys)
+    if len(keys) > spec.max_windows:
+        keep = np.sort(np.random.default_rng(spec.seed).choice(len(keys), size=spec.max_windows, replace=False))
+        keys = [keys[i] for i in keep]
+    for r, start, ego in keys:
+        g = grids[r]
+        d = _dense(g, start, cut.t, spec.keep_absent)
+        xy = d.xyh[..., :2].astype(np.float32).astype(np.float64)
+        e = None if ego is None else int(np.flatnonzero(d.sel == ego)[0])
+        pick = _nodes(d, xy, e, spec, g.rec.agent_tau, table.robot_code)
+        yield cut.window(r, g, start, d, pick, e is not None)
