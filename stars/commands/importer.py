@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     if args._import_run is None:
         raise UserError(f"format {args.format!r} is not available in this build ({args._import_why})")
+    for option in ("seed", "split_seed"):  # numpy refuses negative seeds with a traceback
+        if getattr(args, option, 0) < 0:
+            raise UserError(f"--{option.replace('_', '-')}: must be a non-negative integer, got {getattr(args, option)}")
     default = getattr(args, "_default_data", None)
     if default is not None and getattr(args, "dir", None) is None:
         from stars.commands.datadir import resolve

@@ -164,8 +164,15 @@ def read_observations(path, agent_types: tuple[str, ...] = (ROBOT, HUMAN)):
     return table, node_vocabs, graph_vocabs, split_by_group, ignored_columns(header)
 
 
-def _warn(msg: str) -> None:
-    print(f"warning: {msg}", file=sys.stderr)
+def _warner(notes: list | None):
+    """Where warnings go: appended to ``notes`` (the command prints them after the progress
+    bar), or stderr."""
+    def warn(msg: str) -> None:
+        if notes is None:
+            print(f"warning: {msg}", file=sys.stderr)
+        else:
+            notes.append(f"warning: {msg}")
+    return warn
 
 
 def _names(items, most: int = 10) -> str:
@@ -175,19 +182,20 @@ def _names(items, most: int = 10) -> str:
 
 def load_csv(path, spec: WindowSpec, dataset: str | None = None,
              agent_types: tuple[str, ...] = (ROBOT, HUMAN), skip_empty_groups: bool = False,
-             frame: str = "world"):
+             frame: str = "world", notes: list | None = None):
     """Parse a STARS CSV: returns ``(info, windows iterator, splits-by-group or None)``.
 
     ``frame="robot"``: positions are relative to the group's robot (see
     :mod:`stars.datasets.frames`) and are moved to its odometry frame first. Warnings (ignored
-    columns, skipped groups, classes in no window) go to stderr.
+    columns, skipped groups, classes in no window) go to ``notes`` if given, else stderr.
     """
+    warn = _warner(notes)
     path = Path(path)
     if frame not in FRAMES:
         raise UserError(f"--frame: expected one of {list(FRAMES)}, got {frame!r}")
     table, node_vocabs, graph_vocabs, split_by_group, ignored = read_observations(path, agent_types)
     if ignored:
-        _warn(f"{path}: ignored column(s) {', '.join(map(repr, ignored))}: only label_<name> (node labels) and "
+        warn(f"{path}: ignored column(s) {', '.join(map(repr, ignored))}: only label_<name> (node labels) and "
               f"graph_<name> (graph labels) columns are read as labels, e.g. rename {ignored[0]!r} to "
               f"'label_{ignored[0]}' or 'graph_{ignored[0]}'")
     if spec.ego is not None and not (table.agent == str(spec.ego)).any():
@@ -203,7 +211,7 @@ def load_csv(path, spec: WindowSpec, dataset: str | None = None,
                "ego": spec.ego, "k": spec.k, "ego_as_robot": spec.ego_as_robot,
                **({"frame": frame} if frame != "world" else {})},
     )
-    return info, _windows(path, table, spec, info, skip_empty_groups), split_by_group
+    return info, _windows(path, table, spec, info, skip_empty_groups, warn), split_by_group
 
 
 def _group_steps(table: Observations, rate: float) -> np.ndarray:
@@ -221,15 +229,16 @@ def _why_empty(table: Observations, spec: WindowSpec, r: int, steps: np.ndarray)
     if spec.ego is not None and not (table.agent[rows] == str(spec.ego)).any():
         return f"ego agent {spec.ego!r} is not in this group"
     if steps[r] < spec.num_steps:
+        t = table.time[rows]
         fits = "" if steps.min() == steps[r] else f"; --window {steps.min() / spec.rate:g} fits every group"
-        return (f"the group spans {steps[r] / spec.rate:g} s, shorter than the window: "
-                f"--window {steps[r] / spec.rate:g} fits it{fits}")
+        return (f"the group lasts {t.max() - t.min():g} s, {steps[r]} steps at {spec.rate:g} Hz, fewer than the "
+                f"window's {spec.num_steps}: --window {steps[r] / spec.rate:g} fits it{fits}")
     if spec.ego is not None:
         return f"ego agent {spec.ego!r} is never observed with another agent"
     return "fewer than two agents observed together"
 
 
-def _windows(path: Path, table: Observations, spec: WindowSpec, info: DatasetInfo, skip: bool):
+def _windows(path: Path, table: Observations, spec: WindowSpec, info: DatasetInfo, skip: bool, warn):
     steps = _group_steps(table, spec.rate)
     n_groups = len(table.recordings)
     skipped: list[int] = []
@@ -264,13 +273,13 @@ def _windows(path: Path, table: Observations, spec: WindowSpec, info: DatasetInf
             raise UserError(f"{path}: no window to write: none of the {n_groups} group(s) gives a window of "
                             f"{spec.duration:g} s with two agents seen together (group {names[0]!r}: "
                             f"{_why_empty(table, spec, skipped[0], steps)})")
-        _warn(f"{path}: skipped {len(skipped)} group(s) that give no window: {_names(names)}")
+        warn(f"{path}: skipped {len(skipped)} group(s) that give no window: {_names(names)}")
     vocabs = {("node", k): v for k, v in info.node_label_vocabs.items()}
     vocabs.update({("graph", k): v for k, v in info.graph_label_vocabs.items()})
     for (level, k), hit in seen.items():
         if not hit.all():
             gone = [c for c, h in zip(vocabs[level, k], hit, strict=True) if not h]
-            _warn(f"{path}: {level} label {k!r}: class(es) {_names(map(repr, gone))} in no window"
+            warn(f"{path}: {level} label {k!r}: class(es) {_names(map(repr, gone))} in no window"
                   + (" (rows only in skipped groups or outweighed in every window)" if skipped else
                      " (outweighed in every window)"))
 
@@ -300,24 +309,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from stars.datasets.realdata import check_seed
     from stars.store import Store, parse_fractions, write_store
 
-    check_seed(args.split_seed, "--split-seed")
     types = tuple(s.strip() for s in args.agent_types.split(",") if s.strip())
     if ROBOT not in types:
         raise UserError(f"--agent-types: must include {ROBOT!r}, got {args.agent_types!r}")
     spec = WindowSpec(duration=args.window, rate=args.rate,
                       stride=args.stride if args.stride is not None else args.window,
                       max_gap=args.max_gap, ego=args.ego, k=args.k, ego_as_robot=args.ego_as_robot)
+    notes: list[str] = []
     info, windows, split_by_group = load_csv(args.file, spec, dataset=args.dataset, agent_types=types,
-                                             skip_empty_groups=args.skip_empty_groups, frame=args.frame)
+                                             skip_empty_groups=args.skip_empty_groups, frame=args.frame, notes=notes)
+    for note in notes[:]:  # what is known before writing
+        print(note, file=sys.stderr)
+    del notes[:]
     if split_by_group is not None:
         out = write_store(args.out, info, windows, splits=lambda groups: [split_by_group[g] for g in groups],
                           progress=True)
     else:
         out = write_store(args.out, info, windows, split_fractions=parse_fractions(args.split, "--split"),
                           seed=args.split_seed, split_method=args.split_method, progress=True)
+    for note in notes:
+        print(note, file=sys.stderr)
     with Store(out) as st:
         counts = {s: int((st.splits == s).sum()) for s in ("train", "val", "test")}
         print(f"wrote {len(st)} windows ({len(st.group_names)} groups; train {counts['train']}, "

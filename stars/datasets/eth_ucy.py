@@ -355,7 +355,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    realdata.check_seed(args.seed)
     scenes = [s.strip() for s in args.scenes.split(",")] if args.scenes else None
     info, scenarios, report = load(
         args.dir, rate=args.rate, window=args.window, stride=args.stride, ego=args.ego, k=args.k,

@@ -95,8 +95,8 @@ def to_grid(table: Observations, rec: RecordingRows, rate: float, max_gap: float
     u = (t - t0) * rate
     span = (t1 - t0) * rate
     if not span < 2.0**52 or (span + 2) * max(n_agents, 1) >= 2.0**62:
-        raise UserError(f"{src.source}: group {src.group!r}: times {t0:g} .. {t1:g} s span {span:.3g} steps at "
-                        f"{rate:g} Hz, too many for a grid (are the times in seconds?)")
+        raise UserError(f"{src.source}: group {src.group!r}: times {t0:.6g} .. {t1:.6g} s span {span:.3g} steps "
+                        f"at {rate:g} Hz, too many for a grid; are the times in seconds?")
     k_len = int(np.floor(span + 1e-6)) + 1
     nxt = np.r_[a[1:] == a[:-1], False]
     gap = np.r_[t[1:] - t[:-1], np.inf]
@@ -107,11 +107,9 @@ def to_grid(table: Observations, rec: RecordingRows, rate: float, max_gap: float
     k_b = np.floor(u_end + margin)
     count = np.maximum(k_b - k_a + 1, 0.0)
     if count.sum() > budget:
-        worst = int(np.argmax(count))
-        raise UserError(f"{src.source}: group {src.group!r}: resampling times {t0:g} .. {t1:g} s at {rate:g} Hz "
-                        f"would need {count.sum():.3g} agent-steps (budget {budget:.3g}; the widest gap bridged is "
-                        f"{t[worst]:g} .. {t[worst] + gap[worst]:g} s with a max gap of {max_gap:g} s); "
-                        f"are the times in seconds?")
+        raise UserError(f"{src.source}: group {src.group!r}: the {rate:g} Hz grid over times {t0:.6g} .. {t1:.6g} s "
+                        f"(a span of {t1 - t0:.4g} s; gaps up to {max_gap:.4g} s are bridged) would need "
+                        f"{count.sum():.3g} agent-steps, over the budget of {budget:.3g}; are the times in seconds?")
     count = count.astype(np.int64)
     qa = np.repeat(a, count)
     qk = np.repeat(k_a.astype(np.int64), count) + (np.arange(qa.size) - np.repeat(np.cumsum(count) - count, count))

@@ -362,7 +362,6 @@ def _parse_scenes(text: str | None) -> list[int] | None:
 
 
 def run(args) -> int:
-    realdata.check_seed(args.seed)
     info, scenarios, report = load(args.dir, rate=args.rate, window=args.window, stride=args.stride,
                                    labels=not args.no_labels, scenes=_parse_scenes(args.scenes),
                                    progress=True)

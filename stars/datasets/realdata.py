@@ -188,13 +188,6 @@ def split_fractions(text: str) -> tuple[float, float, float]:
     return f
 
 
-def check_seed(seed: int, option: str = "--seed") -> int:
-    """A seed must be a non-negative integer (numpy refuses others with a traceback)."""
-    if int(seed) < 0:
-        raise UserError(f"{option}: must be a non-negative integer, got {seed}")
-    return int(seed)
-
-
 def add_common_arguments(parser, rate: float, window: float, stride: float, data: str) -> None:
     """Options every real-data importer shares; ``data`` names the default folder under the
     shared data's ``real/`` (resolved by the command line, ``stars.commands.datadir``)."""
