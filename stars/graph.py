@@ -188,8 +188,8 @@ def interpolate(
     segment = np.zeros(r, np.int64) if segment is None else np.asarray(segment, np.int64)
     q_segment = np.zeros(q, np.int64) if q_segment is None else np.asarray(q_segment, np.int64)
     # One sort places every query after the rows of its segment at or before q + eps.
-    kind = np.r_[np.zeros(r, np.int8), np.ones(q, np.int8)]
-    order = np.lexsort((kind, np.r_[time, q_time + eps], np.r_[segment, q_segment]))
+    kind = np.concatenate([np.zeros(r, np.int8), np.ones(q, np.int8)])
+    order = np.lexsort((kind, np.concatenate([time, q_time + eps]), np.concatenate([segment, q_segment])))
     rows_before = np.cumsum(kind[order] == 0)
     at = np.empty(q, np.int64)
     is_q = order >= r

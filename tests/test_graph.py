@@ -12,6 +12,7 @@ from stars.graph import (
     edge_features,
     edge_mask,
     headings_from_motion,
+    interpolate,
     resample,
     resample_to_steps,
     wrap_angle,
@@ -146,6 +147,26 @@ def test_resample_linear_shortest_arc_and_gaps():
     out, ok = resample(tracks, valid, 1.0, 2.0)
     assert ok[0].tolist() == [True, True, True, False, False, False, True, True, True]
     assert not out[0, 3:6].any()
+
+
+def test_interpolate_rows_of_several_agents_never_across_a_gap_or_into_the_next_agent():
+    # agent 0 at t = 0, 1, 3 (x = 0, 10, 30); agent 1 at t = 0.5, 1.5 with x = 5, 7; its heading
+    # row after agent 0's last one is NaN (recorded without heading) and must not leak into it.
+    t = np.array([0.0, 1.0, 3.0, 0.5, 1.5])
+    vals = np.array([[0, 0.0], [10, 3.0], [30, 3.1], [5, np.nan], [7, np.nan]])
+    seg = np.array([0, 0, 0, 1, 1])
+    q_seg = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    q_t = np.array([0.5, 2.0, 3.0 + 1e-7, -1.0, 3.5, 1.0, 0.5, 2.0])
+    out, ok, lo = interpolate(t, vals, q_t, segment=seg, q_segment=q_seg, max_gap=1.5, angles=(1,))
+    assert ok.tolist() == [True, False, True, False, False, True, True, False]
+    # halfway 0 -> 10; on the last row (within eps); 6 halfway between agent 1's rows
+    np.testing.assert_allclose(out[ok, 0], [5.0, 30.0, 6.0, 5.0])
+    assert lo.tolist() == [0, -1, 2, -1, -1, 3, 3, -1]
+    assert out[0, 1] == pytest.approx(1.5) and out[2, 1] == pytest.approx(3.1)
+    assert np.isfinite(out[q_seg == 0]).all() and not out[~ok].any()     # agent 1's own NaN stays its own
+    # headings go the short way round: 3.0 -> -3.0 passes through pi
+    h, ok, _ = interpolate(np.array([0.0, 1.0]), np.array([[3.0], [-3.0]]), np.array([0.5]), angles=(0,))
+    assert ok.all() and abs(abs(h[0, 0]) - np.pi) < 1e-9
 
 
 def test_resample_down_and_to_steps():

@@ -70,12 +70,13 @@ def read_table(path: Path) -> tuple[list[str], dict[str, list[str]], np.ndarray]
     for k, row in enumerate(rows):
         if len(row) != width:
             raise UserError(f"{path}: line {lines[k]}: {len(row)} fields, the header has {width}")
-        if any("\x00" in c for c in row):
-            col = next(h for h, c in zip(header, row, strict=True) if "\x00" in c)
-            raise UserError(f"{path}: line {lines[k]}: column {col!r}: a NUL byte in the cell")
     if any("\x00" in h for h in header):
         raise UserError(f"{path}: line 1: a NUL byte in the header")
     cols = {h: [row[c].strip() for row in rows] for c, h in enumerate(header)}
+    for h, values in cols.items():  # a NUL would make a class of its own: refuse it
+        if "\x00" in "".join(values):
+            k = next(k for k, v in enumerate(values) if "\x00" in v)
+            raise UserError(f"{path}: line {lines[k]}: column {h!r}: a NUL byte in the cell")
     return header, cols, np.asarray(lines, np.int64)
 
 

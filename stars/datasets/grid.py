@@ -98,10 +98,10 @@ def to_grid(table: Observations, rec: RecordingRows, rate: float, max_gap: float
         raise UserError(f"{src.source}: group {src.group!r}: times {t0:.6g} .. {t1:.6g} s span {span:.3g} steps "
                         f"at {rate:g} Hz, too many for a grid; are the times in seconds?")
     k_len = int(np.floor(span + 1e-6)) + 1
-    nxt = np.r_[a[1:] == a[:-1], False]
-    gap = np.r_[t[1:] - t[:-1], np.inf]
+    nxt = np.append(a[1:] == a[:-1], False)
+    gap = np.append(t[1:] - t[:-1], np.inf)
     bridge = nxt & (gap <= max_gap + EPS_GRID)
-    u_end = np.where(bridge, np.r_[u[1:], 0.0], u)
+    u_end = np.where(bridge, np.append(u[1:], 0.0), u)
     margin = EPS_T * rate + 1e-6
     k_a = np.ceil(u - margin)
     k_b = np.floor(u_end + margin)
@@ -150,8 +150,8 @@ def motion_headings(agent: np.ndarray, step: np.ndarray, xy: np.ndarray, min_ste
     out = np.zeros(e)
     if e == 0:
         return out
-    new = np.r_[True, agent[1:] != agent[:-1]]
-    brk = np.r_[False, ~new[1:] & (step[1:] != step[:-1] + 1)]
+    new = np.insert(agent[1:] != agent[:-1], 0, True)
+    brk = np.insert(~new[1:] & (step[1:] != step[:-1] + 1), 0, False)
     head = np.maximum.accumulate(np.where(new, np.arange(e), 0))
     cum = np.cumsum(brk)
     col = np.arange(e) - head + cum - cum[head]

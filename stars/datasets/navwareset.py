@@ -258,12 +258,13 @@ def to_table(tracks: list[Track], table: dict, root: Path) -> Observations:
         p, k = np.nonzero(tr.seen)
         n = t.size + p.size
         scenario, robot_model, behaviour = table[tr.scene]
+        cat = np.concatenate
         parts.append({
-            "recording": np.full(n, r), "time": np.r_[t, t[k]],
-            "agent": np.r_[np.full(t.size, "0"), np.asarray(tr.participants).astype(str)[p]],
-            "x": np.r_[tr.robot[:, 0], tr.people[p, k, 0]], "y": np.r_[tr.robot[:, 1], tr.people[p, k, 1]],
-            "heading": np.r_[tr.robot[:, 2], np.full(p.size, np.nan)],
-            "tau": np.r_[np.full(t.size, robot), np.full(p.size, human)],
+            "recording": np.full(n, r), "time": cat([t, t[k]]),
+            "agent": cat([np.full(t.size, "0"), np.asarray(tr.participants).astype(str)[p]]),
+            "x": cat([tr.robot[:, 0], tr.people[p, k, 0]]), "y": cat([tr.robot[:, 1], tr.people[p, k, 1]]),
+            "heading": cat([tr.robot[:, 2], np.full(p.size, np.nan)]),
+            "tau": cat([np.full(t.size, robot), np.full(p.size, human)]),
             "behaviour": np.full(n, behaviour), "scenario": np.full(n, scenario), "robot_model": np.full(n, robot_model)})
         recs.append(Recording(group=f"scene{tr.scene:02d}", source=str(tr.path), max_gap=MAX_GAP,
                               declared={str(i): human for i in tr.participants}))

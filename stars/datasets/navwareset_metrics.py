@@ -135,17 +135,16 @@ def main(argv: list[str] | None = None) -> int:
     from stars.store import Store
 
     try:
-        published = a.published
-        if published is None:  # a command line: the data location is resolved here
+        if a.published is None:  # a command line: the data location is resolved here
             from stars.commands.datadir import resolve
 
-            published = resolve(None, "navwareset") / "NavWareSet_Quantitative_Analysis_Results.csv"
+            a.published = resolve(None, "navwareset") / "NavWareSet_Quantitative_Analysis_Results.csv"
         with Store(a.store) as st:
-            scenarios = [st[i] for i in range(len(st))]
-        print(format_table(compare(scenarios, published)))
+            table = format_table(compare([st[i] for i in range(len(st))], a.published))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    print(table)
     return 0
 
 

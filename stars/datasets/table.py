@@ -173,7 +173,7 @@ def recording_rows(table: Observations) -> list[RecordingRows]:
     for i in range(len(table.recordings)):
         rows = by_rec[bounds[i]:bounds[i + 1]]
         declared = table.recordings[i].declared
-        ids, rank = agent_order(np.r_[table.agent[rows], np.asarray(list(declared), dtype=str)])
+        ids, rank = agent_order(np.concatenate([table.agent[rows], np.asarray(list(declared), dtype=str)]))
         rank, decl_rank = rank[:rows.size], rank[rows.size:]
         order = np.lexsort((table.time[rows], rank))
         rows, rank = rows[order], rank[order]

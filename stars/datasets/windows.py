@@ -131,11 +131,9 @@ def _mode(codes: np.ndarray, num_classes: int) -> np.ndarray:
     """Most frequent code >= 0 along the last axis of ``codes [..., T]`` (-1 where none)."""
     lead = codes.shape[:-1]
     flat = codes.reshape(-1, codes.shape[-1])
-    rows = np.repeat(np.arange(flat.shape[0]), flat.shape[1])
-    c = flat.reshape(-1)
-    keep = c >= 0
-    counts = np.zeros((flat.shape[0], max(num_classes, 1)), np.int64)
-    np.add.at(counts, (rows[keep], c[keep]), 1)
+    k = max(num_classes, 1)
+    code = flat + k * np.arange(flat.shape[0])[:, None]
+    counts = np.bincount(code[flat >= 0], minlength=flat.shape[0] * k).reshape(flat.shape[0], k)
     out = np.where(counts.max(axis=1) > 0, counts.argmax(axis=1), -1)
     return out.reshape(lead)
 
@@ -171,6 +169,12 @@ def _dense(g: Grid, start: int, t: int, keep_absent: bool) -> _Dense:
     row = np.full((n, t), -1, np.int64)
     xyh[r, c], valid[r, c], row[r, c] = g.xyh[idx], True, g.row[idx]
     return _Dense(sel, xyh, valid, row)
+
+
+def _stored_xy(d: _Dense) -> np.ndarray:
+    """Positions as the store will hold them (float32): distances that order nodes and pick
+    egos are computed on these, so they can be recomputed from a store."""
+    return d.xyh[..., :2].astype(np.float32).astype(np.float64)
 
 
 def _starts(g: Grid, spec: WindowSpec) -> np.ndarray:
@@ -265,13 +269,14 @@ class _Cutter:
 
     def keys(self, r: int, g: Grid) -> Iterator[tuple[int, int | None, _Dense, np.ndarray, np.ndarray]]:
         """``(start, ego position, dense, xy, node order)`` of every kept window of a recording."""
-        if self.spec.ego is not None and self.ego_rank(g) is None:
+        ego_rank = self.ego_rank(g)
+        if self.spec.ego is not None and ego_rank is None:
             return
         robot = self.table.robot_code
         for start in _starts(g, self.spec):
             d = _dense(g, int(start), self.t, self.spec.keep_absent)
-            xy = d.xyh[..., :2].astype(np.float32).astype(np.float64)
-            for e in _egos(d, xy, self.spec, self.ego_rank(g), (r, int(start))):
+            xy = _stored_xy(d)
+            for e in _egos(d, xy, self.spec, ego_rank, (r, int(start))):
                 pick = _nodes(d, xy, e, self.spec, g.rec.agent_tau, robot)
                 if pick is not None:
                     yield int(start), e, d, xy, pick
@@ -328,7 +333,7 @@ def cut_windows(table: Observations, spec: WindowSpec, stats: dict | None = None
     for r, start, ego in keys:
         g = grids[r]
         d = _dense(g, start, cut.t, spec.keep_absent)
-        xy = d.xyh[..., :2].astype(np.float32).astype(np.float64)
+        xy = _stored_xy(d)
         e = None if ego is None else int(np.flatnonzero(d.sel == ego)[0])
         pick = _nodes(d, xy, e, spec, g.rec.agent_tau, table.robot_code)
         yield cut.window(r, g, start, d, pick, e is not None)
