@@ -23,8 +23,9 @@ import numpy as np
 from stars.datasets.table import EPS_GRID, EPS_T, Observations, RecordingRows
 from stars.errors import UserError
 
-MAX_GRID_STEPS = 20_000_000
-"""Default budget of agent-steps one recording may propose (about 1.5 GB of grid)."""
+MAX_GRID_STEPS = 10_000_000
+"""Default budget of agent-steps one recording may propose: resampling peaks at about 240 bytes
+per agent-step (measured: 4 M steps, 0.96 GB), so about 2.4 GB."""
 
 
 @dataclass
