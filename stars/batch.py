@@ -411,11 +411,9 @@ def fit_scaler(source, split: str | None = "train", num_steps: int | None = None
     scaler = EdgeScaler()
     positions = range(len(ds))
     if progress:
-        import sys
+        from stars.progress import progress as progress_bar
 
-        from tqdm import tqdm
-
-        positions = tqdm(positions, desc="edge scaler", leave=False, file=sys.stderr)
+        positions = progress_bar(positions, desc="edge scaler", unit="window")
     for k in positions:
         sc = ds[k].scenario
         scaler.partial_fit(*edge_features(sc.tracks, sc.valid))

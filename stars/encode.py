@@ -13,7 +13,10 @@ float32 and ``window``, ``node``, ``tau`` to join labels back (``store[window].n
 passing) of every valid directed pair, with ``window, i, j`` ("j seen from i").
 
 The output file of ``stars encode`` (HDF5, written atomically) has datasets ``mu``, ``window``,
-``node``, ``tau`` and attributes ``run``, ``store``, ``dataset``, ``config``.
+``node``, ``tau`` and attributes ``format`` (``stars-latents/1``), ``run``, ``store``, ``dataset``,
+``config``, ``notes`` (JSON list). An existing output is replaced only with ``--force``, and only
+when it is a latents file. Whether the run may read the store is :func:`stars.compat.check_compatible`
+(``--allow-transfer``: a STARS-Ho run on another dataset).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import json
 import numbers
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +64,8 @@ class Latents:
     """Dataset name of the store."""
     pairs: PairLatents | None = None
     """Pair-level edge embeddings when requested (``with_pairs=True``)."""
+    notes: list[str] = field(default_factory=list)
+    """What differs between the run's training data and the store (:func:`stars.compat.check_compatible`)."""
 
     @property
     def edge_embedding(self) -> PairLatents:
@@ -73,53 +78,39 @@ class Latents:
 
 
 def _loaded(run):
-    """``(model, config, scaler)`` of a run folder, a :class:`stars.train.Run`, or a
-    ``(model, config, scaler, infos)`` tuple (e.g. an untrained encoder of a run's architecture)."""
+    """A run folder loaded as a :class:`stars.train.Run`; a ``Run`` or a ``(model, config, scaler,
+    infos)`` tuple (e.g. an untrained encoder of a run's architecture) as it is."""
     from stars.train import load_run
 
-    if isinstance(run, (str, os.PathLike)):
-        run = load_run(run)
-    model, cfg, scaler = run[0], run[1], run[2]
-    return model, cfg, scaler
+    return load_run(run) if isinstance(run, (str, os.PathLike)) else run
 
 
-def _iterate(run, store_path, batch_size: int, split, progress: bool):
-    """Yield ``(batch, out)`` for the store's windows, in store order, eval mode."""
+def _iterate(run, store_path, batch_size: int, split, progress: bool, allow_transfer: bool, notes: list):
+    """Yield ``(batch, out)`` for the store's windows, in store order, eval mode; the
+    compatibility notes (:func:`stars.compat.check_compatible`) are appended to ``notes``."""
     import torch
-    from tqdm import tqdm
 
     from stars.batch import Loader, WindowDataset
+    from stars.compat import check_compatible
+    from stars.progress import progress as progress_bar
     from stars.store import Store
     from stars.train import to_device
 
     if isinstance(batch_size, bool) or not isinstance(batch_size, numbers.Integral) or batch_size < 1:
         raise UserError(f"--batch-size {batch_size}: expected at least 1")
-    model, cfg, scaler = _loaded(run)
-    store = Store(store_path)
-    name = store.info.name
-    if cfg.variant == "he" and name not in model.datasets:
-        raise UserError(f"{store_path}: dataset {name!r} is not one the run was trained on "
-                        f"({', '.join(sorted(model.datasets))})")
-    if cfg.variant == "ho":
-        # Ho shares every component, but the attribute layout must fit the projection.
-        if name not in model.datasets and store.info.node_attr_dim > model.node_attr_dim:
-            raise UserError(f"{store_path}: dataset {name!r} has d_v={store.info.node_attr_dim}; "
-                            f"the run's Ho model takes at most {model.node_attr_dim}")
-    else:
-        spec = model.datasets[name]
-        t_max = int(np.max(store.num_steps)) if len(store) else 0
-        if t_max > spec.num_steps:
-            raise UserError(f"{store_path}: windows of {t_max} steps; the run's {name!r} encoder takes {spec.num_steps}")
-    # the windows as the model was fitted on them (Ho resampled, scaled), in store order
-    data = Loader.for_config(WindowDataset.for_config(store, cfg, split, scaler=scaler), cfg,
-                             shuffle=False, rank=0, world_size=1, batch_size=batch_size)
-    device = next(model.parameters()).device
-    with torch.no_grad():
-        for batch in tqdm(data.batches(0), total=data.num_batches(0), desc="encode", disable=not progress,
-                          leave=False, file=sys.stderr):
-            batch = to_device(batch, device)
-            yield batch, model(batch)
-    store.close()
+    run = _loaded(run)
+    model, cfg, scaler = run[0], run[1], run[2]
+    with Store(store_path) as store:
+        notes.extend(check_compatible(run, store, allow_transfer))
+        # the windows as the model was fitted on them (Ho resampled, scaled), in store order
+        data = Loader.for_config(WindowDataset.for_config(store, cfg, split, scaler=scaler), cfg,
+                                 shuffle=False, rank=0, world_size=1, batch_size=batch_size)
+        device = next(model.parameters()).device
+        with torch.no_grad():
+            for batch in progress_bar(data.batches(0), total=data.num_batches(0), desc="encode", unit="batch",
+                                      enabled=progress):
+                batch = to_device(batch, device)
+                yield batch, model(batch)
 
 
 def _finite(name: str, x: np.ndarray, window: np.ndarray, store_path) -> np.ndarray:
@@ -133,15 +124,23 @@ def _finite(name: str, x: np.ndarray, window: np.ndarray, store_path) -> np.ndar
 
 
 def encode_store(run_dir_or_loaded, store_path, batch_size: int = 64, split: str | None = None,
-                 with_pairs: bool = False, progress: bool = False) -> Latents:
-    """Per-node ``mu`` of every window of ``split`` (all when ``None``) of a store."""
+                 with_pairs: bool = False, progress: bool = False, allow_transfer: bool = True) -> Latents:
+    """Per-node ``mu`` of every window of ``split`` (all when ``None``) of a store.
+
+    The run must be able to read the store (:func:`stars.compat.check_compatible`, a
+    :class:`UserError` otherwise); its notes are ``Latents.notes``. ``allow_transfer``: let a
+    STARS-Ho run read another dataset. Its default keeps the behaviour callers that apply the
+    rule themselves rely on (``stars evaluate`` checks its own ``--allow-transfer`` first);
+    ``stars encode`` passes its flag.
+    """
     from stars.store import Store
 
     with Store(store_path) as s:
         dataset = s.info.name
     mus, wins, nodes, taus = [], [], [], []
     pe, pw, pi, pj = [], [], [], []
-    for batch, out in _iterate(run_dir_or_loaded, store_path, batch_size, split, progress):
+    notes: list[str] = []
+    for batch, out in _iterate(run_dir_or_loaded, store_path, batch_size, split, progress, allow_transfer, notes):
         b, n = np.nonzero(batch.node_mask.cpu().numpy())
         mus.append(out["mu"].float().cpu().numpy()[b, n])
         wins.append(batch.window_index.cpu().numpy()[b])
@@ -162,14 +161,15 @@ def encode_store(run_dir_or_loaded, store_path, batch_size: int = 64, split: str
     if with_pairs:
         pairs = PairLatents(cat(pe, np.float32), cat(pw, np.int64), cat(pi, np.int64), cat(pj, np.int64))
         _finite("pair embeddings", pairs.embedding, pairs.window, store_path)
-    return Latents(mu, window, cat(nodes, np.int64), cat(taus, np.int64), dataset=dataset, pairs=pairs)
+    return Latents(mu, window, cat(nodes, np.int64), cat(taus, np.int64), dataset=dataset, pairs=pairs,
+                   notes=notes)
 
 
 def encode_pairs(run_dir_or_loaded, store_path, batch_size: int = 64, split: str | None = None,
-                 progress: bool = False) -> PairLatents:
+                 progress: bool = False, allow_transfer: bool = True) -> PairLatents:
     """Pooled temporal edge-encoder outputs of every valid directed pair, with (window, i, j)."""
     return encode_store(run_dir_or_loaded, store_path, batch_size, split, with_pairs=True,
-                        progress=progress).pairs
+                        progress=progress, allow_transfer=allow_transfer).pairs
 
 
 def write_latents(path, lat: Latents, attrs: dict) -> Path:
@@ -205,14 +205,55 @@ def read_latents(path) -> Latents:
         raise UserError(f"{path}: not a latents file ({e})") from None
 
 
+LATENTS_FORMAT = "stars-latents/1"
+"""The ``format`` attribute of a latents file (how ``--force`` knows the file is one of its own)."""
+
+
+def is_latents_file(path) -> bool:
+    """Whether ``path`` is a latents file written by ``stars encode`` (this or an earlier version)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("format") == LATENTS_FORMAT or (
+                "mu" in f and "window" in f and "run" in f.attrs and "store" in f.attrs)
+    except (OSError, ValueError):
+        return False
+
+
+def check_output(out: Path, data: Path, force: bool) -> None:
+    """Refuse an output that would overwrite what ``stars encode`` did not write.
+
+    An existing ``--out`` needs ``--force``, and even then only a latents file is replaced (never
+    the store being encoded, a folder, or another file)."""
+    if out.exists() and out.resolve() == Path(data).resolve():
+        raise UserError(f"--out {out}: is the store being encoded (--data); choose another file")
+    if out.is_dir():
+        raise UserError(f"--out {out}: is a folder; give a file name, e.g. {out / 'latents.h5'}")
+    if out.exists():
+        if not force:
+            raise UserError(f"--out {out}: exists; pass --force to replace it (or choose another file)")
+        if not is_latents_file(out):
+            raise UserError(f"--out {out}: exists and is not a latents file written by stars encode; "
+                            "--force replaces only those (move it away yourself)")
+    if not out.resolve().parent.is_dir():
+        raise UserError(f"--out {out}: folder {out.parent} does not exist")
+
+
 def add_arguments(parser):
     parser.add_argument("--run", required=True, help="run folder written by stars pretrain")
     parser.add_argument("--data", required=True, metavar="STORE.h5", help="store to encode")
     parser.add_argument("--out", required=True, help="output HDF5 file, e.g. latents.h5")
-    parser.add_argument("--split", default=None, choices=["train", "val", "test"], help="only this split")
-    parser.add_argument("--batch-size", type=int, default=64)
-    parser.add_argument("--pairs", action="store_true", help="also write pooled edge embeddings of pairs")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--split", default=None, choices=["train", "val", "test"],
+                        help="only this split (default: every window)")
+    parser.add_argument("--batch-size", type=int, default=64, help="windows per forward pass (default: %(default)s)")
+    parser.add_argument("--pairs", action="store_true",
+                        help="also write pooled edge embeddings of pairs (default: off)")
+    parser.add_argument("--allow-transfer", action="store_true",
+                        help="let a STARS-Ho run read a store of another dataset (default: off; see docs/model.md)")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --out if it is a latents file written by stars encode (default: off)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar or lines (default: shown)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (default: torch's; use 1 on a shared machine)")
 
@@ -221,6 +262,8 @@ def run(args) -> int:
     for opt, v in (("--batch-size", args.batch_size), ("--threads", args.threads)):
         if v is not None and v < 1:
             raise UserError(f"{opt} {v}: expected at least 1")
+    out = Path(args.out)
+    check_output(out, Path(args.data), args.force)
     if args.threads:
         import torch
 
@@ -229,10 +272,12 @@ def run(args) -> int:
 
     loaded = load_run(args.run)
     lat = encode_store(loaded, args.data, batch_size=args.batch_size, split=args.split,
-                       with_pairs=args.pairs, progress=not args.no_progress)
-    out = write_latents(args.out, lat, {"run": str(Path(args.run).resolve()),
-                                        "store": str(Path(args.data).resolve()),
-                                        "config": json.dumps(loaded.config.to_dict())})
+                       with_pairs=args.pairs, progress=not args.no_progress, allow_transfer=args.allow_transfer)
+    for note in lat.notes:
+        print(f"stars encode: note: {note}", file=sys.stderr)
+    write_latents(out, lat, {"format": LATENTS_FORMAT, "run": str(Path(args.run).resolve()),
+                             "store": str(Path(args.data).resolve()),
+                             "config": json.dumps(loaded.config.to_dict()), "notes": json.dumps(lat.notes)})
     extra = f" and {len(lat.pairs.window)} pair embeddings" if lat.pairs is not None else ""
     print(f"wrote {out}: mu [{lat.mu.shape[0]}, {lat.mu.shape[1]}] of {len(np.unique(lat.window))} windows{extra}")
     return 0

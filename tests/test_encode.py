@@ -67,3 +67,50 @@ def test_cli_writes_latents(trained, tmp_path, capsys):
     ref = encode_store(run, store, split="val")
     np.testing.assert_array_equal(lat.mu, ref.mu)
     np.testing.assert_array_equal(lat.window, ref.window)
+
+
+def test_existing_output_needs_force_and_force_replaces_only_latents(trained, tmp_path, capsys):
+    import hashlib
+
+    from stars.cli import main
+
+    run, store, _ = trained
+    out = tmp_path / "lat.h5"
+    argv = ["encode", "--run", str(run), "--data", str(store), "--out", str(out), "--no-progress"]
+    assert main(argv + ["--split", "val"]) == 0
+    capsys.readouterr()
+    val = hashlib.sha256(out.read_bytes()).hexdigest()
+    assert main(argv) == 2  # refused before any work: the file keeps the val latents
+    err = capsys.readouterr().err
+    assert "exists; pass --force" in err and err.count("\n") == 1
+    assert hashlib.sha256(out.read_bytes()).hexdigest() == val
+    assert main(argv + ["--force"]) == 0
+    assert len(read_latents(out).mu) == len(encode_store(run, store).mu)  # now every window
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lat.h5"]  # nothing else made or left
+    # --force replaces only a latents file: never another file, a folder, or the store itself
+    other = tmp_path / "notes.h5"
+    other.write_text("not latents")
+    for target, needle in [(other, "not a latents file"), (tmp_path, "is a folder"), (store, "is the store")]:
+        before = target.read_bytes() if target.is_file() else None
+        assert main(["encode", "--run", str(run), "--data", str(store), "--out", str(target), "--force"]) == 2
+        assert needle in capsys.readouterr().err
+        if before is not None:
+            assert target.read_bytes() == before
+
+
+@pytest.mark.parametrize("verb", ["pretrain", "encode", "view"])
+def test_help_shows_every_default(verb):
+    """Each option that takes a value (and each flag) says its default in --help."""
+    import importlib
+
+    from stars.cli import VERBS, build_parser
+
+    _, subs = build_parser()
+    parser = subs[verb]
+    importlib.import_module(VERBS[verb][0]).add_arguments(parser)
+    missing = [a.option_strings[0] for a in parser._actions
+               if a.option_strings and a.option_strings[0] != "-h" and not a.required
+               and "(default:" not in (a.help or "")]
+    assert not missing, missing
+    text = parser.format_help()
+    assert "(default: cpu-he)" in text if verb == "pretrain" else "(default:" in text

@@ -34,7 +34,9 @@ scalers), :mod:`~stars.train.loop` (the epoch loop), :mod:`~stars.train.state` (
 ``last.pt`` holds and how ``--resume`` restores it), :mod:`~stars.train.ddp`,
 :mod:`~stars.train.device` (device, autocast), :mod:`~stars.train.files` (run-folder files,
 read safely), :mod:`~stars.train.runs` (:class:`Run`, :func:`load_run`),
-:mod:`~stars.train.pretraining` (:func:`pretrain`), :mod:`~stars.train.cli` (the verb).
+:mod:`~stars.train.pretraining` (:func:`pretrain`), :mod:`~stars.train.seeds` (``--seeds``: one
+run per pretraining seed, :func:`pretrain_seeds`; :func:`seed_runs` lists them),
+:mod:`~stars.train.cli` (the verb).
 Importing this package stays light (torch loads when a function needs it).
 """
 
@@ -47,7 +49,8 @@ from stars.train.files import CHECKPOINTS
 
 _LAZY = {
     "pretrain": "pretraining", "as_config": "pretraining",
-    "Run": "runs", "load_run": "runs", "build_model": "runs",
+    "Run": "runs", "load_run": "runs", "build_model": "runs", "seed_runs": "runs", "is_seed_folder": "runs",
+    "pretrain_seeds": "seeds", "parse_seeds": "seeds",
     "fit": "loop", "train_step": "loop", "evaluate_loss": "loop", "param_groups": "loop",
     "open_stores": "data", "dataset_specs": "data", "fit_attr_scalers": "data", "training_loaders": "data",
     "wrap_ddp": "ddp",

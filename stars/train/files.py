@@ -17,6 +17,9 @@ from stars.io import atomic_path, write_text_atomic
 
 CHECKPOINTS = "checkpoints"
 CONFIG, RUN, SCALER, METRICS = "config.json", "run.json", "scaler.json", "metrics.jsonl"
+SEEDS = "seeds.json"
+"""The index of a folder of seed runs (``stars pretrain --seeds``)."""
+SEEDS_FORMAT = "stars-seed-runs/1"
 RESUME_KEYS = ("model", "optimizer", "grad_scaler", "epoch", "best_val", "bad_epochs", "stopped", "rng_cpu", "gen")
 """What ``checkpoints/last.pt`` holds for ``--resume``."""
 
@@ -146,6 +149,42 @@ def read_scaler(run_dir):
     from stars.graph import EdgeScaler
 
     return EdgeScaler.load(Path(run_dir) / SCALER)
+
+
+# --------------------------------------------------------------------------- seed runs
+
+def seed_run_name(seed: int) -> str:
+    """The subfolder of pretraining seed ``seed`` in a folder of seed runs."""
+    return f"seed-{int(seed)}"
+
+
+def write_seed_index(folder, seeds, config, data_paths, datasets) -> Path:
+    """``seeds.json``: the seed runs of ``folder`` (relative names), their common configuration
+    (a ``StarsConfig`` as a dict), the stores and their dataset names; written atomically."""
+    import os
+
+    path = Path(folder) / SEEDS
+    write_text_atomic(path, json.dumps({
+        "format": SEEDS_FORMAT, "seeds": [int(s) for s in seeds],
+        "runs": [seed_run_name(s) for s in seeds], "config": config.to_dict(),
+        "data": [os.path.abspath(p) for p in data_paths], "datasets": list(datasets)}, indent=2) + "\n")
+    return path
+
+
+def read_seed_index(folder) -> dict:
+    """``seeds.json`` of ``folder``, checked (one UserError naming the file otherwise)."""
+    path = Path(folder) / SEEDS
+    d = read_json(path, "seed-run index")
+    seeds, runs = d.get("seeds"), d.get("runs")
+    ok = (d.get("format") == SEEDS_FORMAT and isinstance(seeds, list) and isinstance(runs, list)
+          and seeds and len(seeds) == len(runs) and isinstance(d.get("config"), dict)
+          and all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
+          and all(isinstance(r, str) and r and Path(r).name == r and r not in (".", "..") for r in runs)
+          and len(set(seeds)) == len(seeds))
+    if not ok:
+        raise UserError(f"{path}: not a STARS seed-run index (expected format {SEEDS_FORMAT!r}, equal-length "
+                        "'seeds' and 'runs' lists of distinct integers and subfolder names, and a 'config')")
+    return d
 
 
 # --------------------------------------------------------------------------- metrics

@@ -107,10 +107,10 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
     initialised process group) every rank calls it; rank 0 alone writes ``run_dir``.
     """
     import torch
-    from tqdm import tqdm
 
     from stars import distributed
     from stars.model import beta_at
+    from stars.progress import progress as progress_bar
 
     ctx = distributed.current()
     if device is None:
@@ -144,8 +144,8 @@ def fit(model, config: StarsConfig, train_data, val_data, run_dir: Path, seed: i
                 raise UserError(f"fewer training batches than the {ctx.world_size} processes of this launch "
                                 "(use fewer processes or a smaller batch_size)")
             raise UserError("no training batch (the training split is empty)")
-        bar = tqdm(train_data.batches(epoch), total=count, desc=f"epoch {epoch + 1}/{epochs}",
-                   disable=not progress, leave=False, file=sys.stderr)
+        bar = progress_bar(train_data.batches(epoch), total=count, desc=f"epoch {epoch + 1}/{epochs}",
+                           unit="batch", enabled=progress)
         for batch in bar:
             batch = to_device(batch, device)
             losses = train_step(model, opt, grad_scaler, batch, beta, gen, config, device, ddp)

@@ -1,4 +1,5 @@
-"""A run folder, loaded: :class:`Run` and :func:`load_run`; :func:`build_model` (seeded init)."""
+"""A run folder, loaded: :class:`Run` and :func:`load_run`; :func:`build_model` (seeded init);
+:func:`seed_runs`, the runs of a folder of pretraining seeds (``stars pretrain --seeds``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,15 @@ from typing import Any
 from stars.config import StarsConfig
 from stars.errors import UserError
 from stars.train.device import resolve_device
-from stars.train.files import CHECKPOINTS, CONFIG, checkpoint_path, load_checkpoint, load_weights
+from stars.train.files import (
+    CHECKPOINTS,
+    CONFIG,
+    SEEDS,
+    checkpoint_path,
+    load_checkpoint,
+    load_weights,
+    read_seed_index,
+)
 
 
 @dataclass
@@ -84,6 +93,10 @@ def load_run(run_dir, checkpoint: str = "best", device: str = "cpu") -> Run:
     if not run.is_dir():
         raise UserError(f"{run}: run folder not found")
     if not (run / CONFIG).exists():
+        if (run / SEEDS).exists():
+            names = read_seed_index(run)["runs"]
+            raise UserError(f"{run}: a folder of {len(names)} pretraining seed runs ({SEEDS}), not one run; "
+                            f"give one of them (e.g. {run / names[0]})")
         raise UserError(f"{run}: not a STARS run folder (no {CONFIG})")
     path = checkpoint_path(run, checkpoint)
     if not path.exists() and checkpoint == "best":
@@ -110,3 +123,34 @@ def load_run(run_dir, checkpoint: str = "best", device: str = "cpu") -> Run:
     model.to(dev).eval()
     return Run(model=model, config=cfg, scaler=scaler, infos=infos, specs=specs, path=run, meta=meta,
                checkpoint=path, epoch=epoch)
+
+
+def is_seed_folder(path) -> bool:
+    """Whether ``path`` holds the seed runs of ``stars pretrain --seeds`` (a ``seeds.json``)."""
+    return (Path(path) / SEEDS).is_file()
+
+
+def seed_runs(path) -> list[Path]:
+    """The run folders behind ``path``, in seed order: the seed runs listed in its ``seeds.json``
+    (``stars pretrain --seeds``), or ``[path]`` for a single run folder.
+
+    Each returned folder holds ``config.json`` and a checkpoint; a seed run that never finished
+    an epoch is one :class:`UserError` naming it and how to finish it (``--resume``), so an
+    aggregate over seeds never silently drops one.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise UserError(f"{path}: run folder not found")
+    if not is_seed_folder(path):
+        if not (path / CONFIG).exists():
+            raise UserError(f"{path}: not a STARS run folder (no {CONFIG}) nor a folder of seed runs (no {SEEDS})")
+        return [path]
+    index = read_seed_index(path)
+    out = []
+    for seed, name in zip(index["seeds"], index["runs"], strict=True):
+        run = path / name
+        if not (run / CONFIG).exists() or not any(checkpoint_path(run, c).exists() for c in ("best", "last")):
+            raise UserError(f"{run}: seed run {seed} of {path / SEEDS} has not finished an epoch; complete it "
+                            f"with stars pretrain --out {path} --resume (and the same --data)")
+        out.append(run)
+    return out

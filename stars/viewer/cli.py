@@ -1,10 +1,12 @@
 """``stars view``: write a rerun recording of one window, or of a group's windows in time order.
 
-    stars view STORE.h5 [--index I | --group G] [--run runs/NAME] [--out scene.rrd] [--spawn]
+    stars view STORE.h5 [--index I | --group G] [--run runs/NAME [--allow-transfer]] [--out scene.rrd]
+               [--spawn] [--threads K]
 
 Headless by default: the recording is written (atomically) to ``--out``; ``--spawn`` then
 opens the rerun viewer on it. With ``--run`` the windows of the group are encoded by the
-trained model (latent trajectories beside the scene, graph edge widths from attention). See
+trained model (latent trajectories beside the scene, graph edge widths from attention), if the
+run can read the store (:func:`stars.compat.check_compatible`, as in ``stars encode``). See
 docs/viewer.md.
 """
 
@@ -23,18 +25,25 @@ from stars.errors import UserError
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("store", type=Path, help="the HDF5 store (stars generate / stars import)")
     which = parser.add_mutually_exclusive_group()
-    which.add_argument("--index", type=int, default=None, help="window to show (default 0)")
+    which.add_argument("--index", type=int, default=None, help="window to show (default: 0)")
     which.add_argument("--group", default=None,
-                       help="play every window of this group, episode by episode, in time order (t0)")
+                       help="play every window of this group, episode by episode, in time order (t0) "
+                            "(default: the group of --index)")
     parser.add_argument("--run", type=Path, default=None,
-                        help="a run folder (stars pretrain): latent trajectories and attention widths")
-    parser.add_argument("--out", type=Path, default=Path("scene.rrd"), help="recording to write (.rrd)")
-    parser.add_argument("--spawn", action="store_true", help="open the rerun viewer on the recording")
+                        help="a run folder (stars pretrain): latent trajectories and attention widths (default: none)")
+    parser.add_argument("--allow-transfer", action="store_true",
+                        help="let a STARS-Ho --run read a store of another dataset (default: off; see docs/model.md)")
+    parser.add_argument("--out", type=Path, default=Path("scene.rrd"), help="recording to write, .rrd (default: %(default)s)")
+    parser.add_argument("--spawn", action="store_true", help="open the rerun viewer on the recording (default: off)")
     parser.add_argument("--pca-windows", type=int, default=1000,
-                        help="windows of the store (seeded sample) whose latents fit the PCA")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the PCA sample")
-    parser.add_argument("--batch-size", type=int, default=32, help="windows per forward pass with --run")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar while encoding")
+                        help="windows of the store (seeded sample) whose latents fit the PCA (default: %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the PCA sample (default: %(default)s)")
+    parser.add_argument("--batch-size", type=int, default=32,
+                        help="windows per forward pass with --run (default: %(default)s)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads with --run (default: torch's; use 1 on a shared machine)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress bar or lines while encoding (default: shown)")
 
 
 def select_windows(store, index: int | None, group: str | None) -> tuple[list[int], list[int], str]:
@@ -59,23 +68,26 @@ def select_windows(store, index: int | None, group: str | None) -> tuple[list[in
 
 
 def encode_for_view(run_dir: Path, store, latent_idx: list[int], pca_windows: int, seed: int,
-                    batch_size: int, progress: bool = False):
+                    batch_size: int, progress: bool = False, allow_transfer: bool = False, notes=None):
     """Load the run, encode the episode's windows and a PCA sample of the store.
 
+    The run must be able to read the store (:func:`stars.compat.check_compatible`, the rule of
+    ``stars encode`` and ``stars evaluate``); its notes are appended to ``notes`` when given.
     Returns ``(Encoded for latent_idx, PCA)``.
     """
     from stars.batch import WindowDataset
+    from stars.compat import check_compatible
     from stars.train import load_run
     from stars.viewer.latents import Encoded, encode_windows, fit_pca, pca_sample
 
+    run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise UserError(f"--run {run_dir}: not a run folder")
     run = load_run(run_dir)
     model, config = run.model, run.config
-    name = store.info.name
-    if config.variant == "he" and name not in model.datasets:
-        raise UserError(f"{store.path}: dataset {name!r} is not one the run {run_dir} was trained on "
-                        f"({', '.join(sorted(model.datasets))})")
+    found = check_compatible(run, store, allow_transfer)
+    if notes is not None:
+        notes.extend(found)
     # The windows as the model was fitted on them (Ho resampled, scaled); positions = store indices.
     data = WindowDataset.for_config(store, config, scaler=run.scaler)
     get_batch = data.batch
@@ -106,6 +118,14 @@ def run(args) -> int:
         raise UserError(f"--pca-windows: expected at least 2, got {args.pca_windows}")
     if args.batch_size < 1:
         raise UserError(f"--batch-size: expected at least 1, got {args.batch_size}")
+    if args.threads is not None and args.threads < 1:
+        raise UserError(f"--threads {args.threads}: expected at least 1")
+    if args.allow_transfer and args.run is None:
+        raise UserError("--allow-transfer: applies to a --run only")
+    if args.threads and args.run is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     with Store(args.store) as store:
         info = store.info
@@ -119,9 +139,13 @@ def run(args) -> int:
         scene_idx = [i for i in order if i in shown]
         episode_idx = order
         enc = pca = None
+        notes: list[str] = []
         if args.run is not None:
             enc, pca = encode_for_view(args.run, store, episode_idx, args.pca_windows, args.seed,
-                                       args.batch_size, progress=not args.no_progress)
+                                       args.batch_size, progress=not args.no_progress,
+                                       allow_transfer=args.allow_transfer, notes=notes)
+        for note in notes:
+            print(f"stars view: note: {note}", file=sys.stderr)
     attention = None
     if enc is not None:
         by_index = dict(zip(episode_idx, enc.attention, strict=True))

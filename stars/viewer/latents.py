@@ -191,17 +191,16 @@ def encode_windows(model, get_batch, indices, batch_size: int = 32, progress: bo
     a ``WindowDataset``'s items in ``stars view``). Returns ``mu`` and the layer-mean attention
     of each window, cropped to its own ``N`` (uniform attention if the model reports none).
     """
-    import sys
-
     import torch
-    from tqdm import tqdm
+
+    from stars.progress import progress as progress_bar
 
     mus, atts = [], []
     model.eval()
     indices = [int(i) for i in indices]
     starts = range(0, len(indices), batch_size)
     with torch.no_grad():
-        for s in tqdm(starts, desc="encode", unit="batch", disable=not progress, leave=False, file=sys.stderr):
+        for s in progress_bar(starts, desc="encode", unit="batch", enabled=progress):
             batch = get_batch(indices[s:s + batch_size])
             out = model(batch)
             mu = out["mu"].detach().float().cpu().numpy()
