@@ -236,8 +236,6 @@ def check_output(out: Path, data: Path, force: bool) -> None:
         if not is_latents_file(out):
             raise UserError(f"--out {out}: exists and is not a latents file written by stars encode; "
                             "--force replaces only those (move it away yourself)")
-    if not out.resolve().parent.is_dir():
-        raise UserError(f"--out {out}: folder {out.parent} does not exist")
 
 
 def add_arguments(parser):

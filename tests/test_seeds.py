@@ -152,3 +152,10 @@ def test_seeds_into_a_single_run_folder_or_resume_without_index(seeds_dir, store
     assert main(["pretrain", "--data", str(store), "--out", str(tmp_path / "none"), "--seeds", "2",
                  "--resume"]) == 2
     assert "holds no seed runs" in capsys.readouterr().err and not (tmp_path / "none").exists()
+
+
+def test_a_single_run_into_a_seed_folder_is_refused(seeds_dir, store, capsys):
+    before = tree(seeds_dir)
+    assert main(["pretrain", "--data", str(store), "--config", "tiny-he", "--out", str(seeds_dir)]) == 2
+    assert "holds the seed runs" in capsys.readouterr().err
+    assert tree(seeds_dir) == before

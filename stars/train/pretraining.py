@@ -16,6 +16,7 @@ from stars.io import write_text_atomic
 from stars.train.files import (
     CONFIG,
     SCALER,
+    SEEDS,
     checkpoint_path,
     load_checkpoint,
     read_config,
@@ -108,6 +109,9 @@ def _pretrain(data_paths, config, out: Path, seed, epochs, progress, overrides, 
 
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
+    if (out / SEEDS).exists():
+        raise UserError(f"{out}: holds the seed runs of stars pretrain --seeds ({SEEDS}); continue them with "
+                        "--resume, or choose another --out")
     data_paths = [str(p) for p in (data_paths if isinstance(data_paths, (list, tuple)) else [data_paths])]
     stores = open_stores(data_paths)
     try:

@@ -129,8 +129,10 @@ def pretrain_seeds(data_paths, config, out_dir, seeds=None, epochs: int | None =
     out = Path(out_dir)
     _check_epochs(epochs)
     data = [str(p) for p in (data_paths if isinstance(data_paths, (list, tuple)) else [data_paths])]
+    ctx, _, _ = distributed.setup(device)  # under torchrun: every rank plans before rank 0 writes
     seeds, cfg, names, runs = plan(data, config, out, seeds, overrides, resume)
-    if not resume and distributed.env_dist().is_main:
+    distributed.barrier()
+    if not resume and ctx.is_main:
         out.mkdir(parents=True, exist_ok=True)
         write_seed_index(out, seeds, cfg, data, names)
     done = []
