@@ -4,6 +4,9 @@ Each window has a robot walking along +x and 3-6 pedestrians whose motion depend
 class: ``toward`` walks at the robot, ``away`` walks away from it, ``still`` stands. The graph
 label ``fast`` says whether the robot walks faster than 1 m/s. The labels are therefore
 recoverable from the trajectories, which lets tests check that a working method beats chance.
+
+:func:`pair_scenarios` makes windows with a symmetric pair label ``same_group`` (people who walk
+together) and a node label ``observed``, spread over a few groups (scenes).
 """
 
 from __future__ import annotations
@@ -54,3 +57,47 @@ def write_toy_store(path, num: int = 120, steps: int = 8, seed: int = 0, name: s
     from stars.store import write_store
 
     return write_store(path, toy_info(name, steps), toy_scenarios(num, steps, seed), seed=seed)
+
+
+PAIR_VOCAB = ("no", "yes")
+
+
+def pair_info(name="pairs", steps=8) -> DatasetInfo:
+    return DatasetInfo(name=name, pair_label_vocabs={"same_group": PAIR_VOCAB},
+                       node_label_vocabs={"observed": ("a", "b")}, rate=2.5, window_steps=steps)
+
+
+def pair_scenarios(num, steps=8, groups=3, seed=0) -> list[Scenario]:
+    """Windows of 4-6 people; some walk in twos (same velocity, side by side): label ``yes``.
+
+    Pairs with the robot (node 0) and a few random pairs are unlabelled (-1) in both directions;
+    in some windows only the direction i > j is labelled (the label is symmetric).
+    """
+    out = []
+    for w in range(num):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, w]))
+        n = int(rng.integers(4, 7))
+        t = np.arange(steps)[None, :, None] * 0.4
+        member = rng.integers(0, 3, n)  # social group id per person
+        member[0] = -1
+        vel = rng.normal(0, 0.8, (3, 2))[np.maximum(member, 0)]
+        start = rng.uniform(-4, 4, (n, 2))
+        start[member >= 0] = rng.uniform(-4, 4, (3, 2))[member[member >= 0]] + rng.normal(0, 0.4, (int((member >= 0).sum()), 2))
+        xy = start[:, None] + vel[:, None] * t + rng.normal(0, 0.02, (n, steps, 2))
+        tracks = np.concatenate([xy, np.arctan2(vel[:, 1], vel[:, 0])[:, None, None].repeat(steps, 1)], -1)
+        valid = rng.random((n, steps)) > 0.15
+        valid[:, 0] = True
+        lab = (member[:, None] == member[None, :]).astype(np.int64)
+        lab[0, :] = lab[:, 0] = -1
+        np.fill_diagonal(lab, -1)
+        drop = np.triu(rng.random((n, n)) < 0.15, 1)
+        lab[drop | drop.T] = -1
+        if w % 4 == 1:  # only the lower triangle given
+            lab[np.triu_indices(n, 1)] = -1
+        tau = np.ones(n, np.int64)
+        tau[0] = 0
+        obs = rng.integers(0, 2, n)
+        obs[0] = -1
+        out.append(Scenario(tau=tau, tracks=tracks, valid=valid, pair_labels={"same_group": lab},
+                            node_labels={"observed": obs}, group=f"scene{w % groups}", rate=2.5))
+    return out

@@ -11,57 +11,14 @@ from evaluation.experiment import logo_folds
 from evaluation.metrics import average_precision
 from evaluation.pairs import pooled_edges, pre_mp, raw_pooled, zcat, zsym
 from evaluation.tasks import LabelTable, parse_task, task_items
+from evaluation.testing import PAIR_VOCAB, pair_info, pair_scenarios
 from stars.cli import main
 from stars.errors import UserError
 from stars.graph import edge_features
-from stars.record import DatasetInfo, Scenario
+from stars.record import Scenario
 from stars.store import Store, write_store
 
 torch.set_num_threads(1)
-
-VOCAB = ("no", "yes")
-
-
-def pair_info(name="pairs", steps=8):
-    return DatasetInfo(name=name, pair_label_vocabs={"same_group": VOCAB},
-                       node_label_vocabs={"observed": ("a", "b")}, rate=2.5, window_steps=steps)
-
-
-def pair_scenarios(num, steps=8, groups=3, seed=0):
-    """Windows of 4-6 people; some walk in twos (same velocity, side by side): label ``yes``.
-
-    Pairs with the robot (node 0) and a few random pairs are unlabelled (-1) in both directions;
-    in some windows only the direction i > j is labelled (the label is symmetric).
-    """
-    out = []
-    for w in range(num):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, w]))
-        n = int(rng.integers(4, 7))
-        t = np.arange(steps)[None, :, None] * 0.4
-        member = rng.integers(0, 3, n)  # social group id per person
-        member[0] = -1
-        vel = rng.normal(0, 0.8, (3, 2))[np.maximum(member, 0)]
-        start = rng.uniform(-4, 4, (n, 2))
-        start[member >= 0] = rng.uniform(-4, 4, (3, 2))[member[member >= 0]] + rng.normal(0, 0.4, (int((member >= 0).sum()), 2))
-        xy = start[:, None] + vel[:, None] * t + rng.normal(0, 0.02, (n, steps, 2))
-        tracks = np.concatenate([xy, np.arctan2(vel[:, 1], vel[:, 0])[:, None, None].repeat(steps, 1)], -1)
-        valid = rng.random((n, steps)) > 0.15
-        valid[:, 0] = True
-        lab = (member[:, None] == member[None, :]).astype(np.int64)
-        lab[0, :] = lab[:, 0] = -1
-        np.fill_diagonal(lab, -1)
-        drop = np.triu(rng.random((n, n)) < 0.15, 1)
-        lab[drop | drop.T] = -1
-        if w % 4 == 1:  # only the lower triangle given
-            lab[np.triu_indices(n, 1)] = -1
-        tau = np.ones(n, np.int64)
-        tau[0] = 0
-        obs = rng.integers(0, 2, n)
-        obs[0] = -1
-        out.append(Scenario(tau=tau, tracks=tracks, valid=valid, pair_labels={"same_group": lab},
-                            node_labels={"observed": obs}, group=f"scene{w % groups}", rate=2.5))
-    return out
-
 
 def expected_pairs(scenarios):
     """Brute force: every labelled unordered pair once, from either direction."""
@@ -89,7 +46,7 @@ def test_items_are_the_labelled_unordered_pairs_once(pair_store):
         task = parse_task("same_group", s.info)
         items = task_items(LabelTable.from_store(s), task, check_splits=False)
         groups = s.groups
-    assert task.level == "pair" and task.headline == "ap" and task.classes == VOCAB
+    assert task.level == "pair" and task.headline == "ap" and task.classes == PAIR_VOCAB
     got = list(zip(items.window.tolist(), items.node.tolist(), items.node2.tolist(), items.y.tolist(),
                    strict=True))
     assert len(got) == len(set(got))  # once each
