@@ -159,9 +159,9 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
 
 
 def run_predictions(args) -> int:
-    from evaluation.predictions import score_predictions
+    from evaluation.methods import REGISTRY
 
-    rows = score_predictions(args.predictions, args.classes, args.macro_classes, args.positive)
+    rows = REGISTRY["predictions"].score(args.predictions, args.classes, args.macro_classes, args.positive)
     lines = ["| method | task | metric | value | n |", "|---|---|---|---|---|"]
     lines += [f"| {r['method']} | {r['task']} | {r['metric']} | {r['value']:.4f} | {r['n']} |" for r in rows]
     table = "\n".join(lines)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.experiment import Results
+from evaluation.results import Results
 from stars.io import current_umask
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")

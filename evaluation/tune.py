@@ -56,14 +56,14 @@ def probe_val_loss(run_dir, store_path, task_name: str, seed: int = 0) -> float:
     from stars.encode import encode_store
     from stars.store import Store
 
-    loaded = load_run_checked(run_dir)
+    run = load_run_checked(run_dir)
     with Store(store_path) as s:
         task = parse_task(task_name, s.info, where=str(store_path))
         if task.level != "node":
             raise UserError(f"--task {task_name!r}: the objective needs a node-level label")
         items = task_items(LabelTable.from_store(s), task, where=str(store_path))
         robot = s.info.robot_code
-    lat = encode_store(loaded, store_path)
+    lat = encode_store(run.loaded, store_path)
     x = node_readout(lat.mu, lat.window, lat.node, lat.tau, robot, items.window, items.node)
     tr, va = items.index("train"), items.index("val")
     levels = entry_levels(items.y[tr], (1.0,), [seed])

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from evaluation.experiment import logo_folds
 from evaluation.metrics import average_precision
 from evaluation.pairs import pooled_edges, pre_mp, raw_pooled, zcat, zsym
+from evaluation.protocols import logo_folds
 from evaluation.tasks import LabelTable, parse_task, task_items
 from evaluation.testing import PAIR_VOCAB, pair_info, pair_scenarios
 from stars.cli import main
@@ -192,7 +192,7 @@ def progress_bars(monkeypatch):
 
     bars = []
 
-    class Counting(ex._Progress):
+    class Counting(ex.Progress):
         def __init__(self, total, enabled):
             super().__init__(total, enabled)
             self.total, self.steps = total, 0
@@ -202,7 +202,7 @@ def progress_bars(monkeypatch):
             super().step(what)
             self.steps += 1
 
-    monkeypatch.setattr(ex, "_Progress", Counting)
+    monkeypatch.setattr(ex, "Progress", Counting)
     return bars
 
 
@@ -279,7 +279,7 @@ def _node_items(groups, windows, y):
 
 
 def test_leave_one_group_out_refuses_folds_too_small_to_score():
-    from evaluation.experiment import LOGO_MAX_GROUPS, LOGO_MIN_MEDIAN_TEST
+    from evaluation.protocols import LOGO_MAX_GROUPS, LOGO_MIN_MEDIAN_TEST
 
     # one group per window, 1-6 items each (a generated store): the median fold is below the floor
     scen = pair_scenarios(30, groups=30)
@@ -323,7 +323,7 @@ def test_leave_one_group_out_skip_reasons_are_the_real_ones():
 
 def _fake_logo_results(folds_y, folds_pred, folds_score=None, task=None):
     """Results with one method scored fold by fold on hand-made predictions ``[1, 1, n]``."""
-    from evaluation.experiment import Results, TaskData
+    from evaluation.results import Results, TaskData
     from evaluation.tasks import Items, Task
 
     task = task or Task("g", "graph", ("no", "yes"))

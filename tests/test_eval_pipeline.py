@@ -48,7 +48,9 @@ def test_report_is_written_and_deterministic(toy):
 
 
 def test_every_method_sees_the_same_subsets(toy, monkeypatch):
+    import evaluation.context as co
     import evaluation.experiment as ex
+    import evaluation.methods as me
 
     seen = {}
 
@@ -58,9 +60,9 @@ def test_every_method_sees_the_same_subsets(toy, monkeypatch):
             return fn(*args, **kwargs)
         return wrapped
 
-    monkeypatch.setattr(ex, "fit_probes", spy("probe", ex.fit_probes, 2))
-    monkeypatch.setattr(ex, "weighted_random", spy("random", ex.weighted_random, 1))
-    monkeypatch.setattr(ex, "mlp_sweep", spy("mlp", ex.mlp_sweep, 2))
+    monkeypatch.setattr(co, "fit_probes", spy("probe", co.fit_probes, 2))
+    monkeypatch.setattr(me, "weighted_random", spy("random", me.weighted_random, 1))
+    monkeypatch.setattr(me, "mlp_sweep", spy("mlp", me.mlp_sweep, 2))
     d, store, run = toy
     exp = ex.Experiment(data=str(store), runs=[str(run)], seeds=2, fractions=[0.2, 0.5, 1.0],
                         baselines=["weighted-random", "mlp"], latent_plots=False,
