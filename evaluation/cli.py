@@ -55,7 +55,11 @@ def add_arguments(parser):
     parser.add_argument("--no-plots", action="store_true", help="skip the latent projections")
     parser.add_argument("--allow-transfer", action="store_true", default=None,
                         help="probe a store of another dataset than the run's (Ho only)")
-    parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME")
+    parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME (replaces an earlier "
+                        "report there; a folder holding other files needs --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write the report into a folder that holds other files, beside them "
+                             "(nothing that stars did not write is deleted or overwritten)")
     parser.add_argument("--predictions", default=None, metavar="FILE.csv",
                         help="score external per-item predictions instead (see docs/evaluation.md)")
     parser.add_argument("--classes", nargs="+", default=None, help="--predictions: class vocabulary")
@@ -125,14 +129,16 @@ def build_experiment(args):
 
 
 def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | None = None,
-             extra_dirs: dict | None = None) -> Path:
+             extra_dirs: dict | None = None, force: bool = False) -> Path:
     """Pretrain what the experiment asks, run it, write the report; returns the report folder."""
     from evaluation.experiment import run_experiment
     from evaluation.report import write_report
+    from stars.outdir import OutDir
     from stars.store import Store
 
     t0 = time.perf_counter()
     out = Path(out)
+    OutDir(out, "evaluate", force=force).check()  # before the long work
     scratch = Path(tempfile.mkdtemp(dir=out.parent if out.parent.exists() else None, prefix=".eval-scratch-"))
     try:
         if exp.pretrain:
@@ -152,7 +158,7 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
         dirs = {"latents": scratch / "latents"}
         dirs.update(extra_dirs or {})
         write_report(res, out, title or exp.name, command, exp.to_dict(), desc,
-                     elapsed=time.perf_counter() - t0, extra_dirs=dirs)
+                     elapsed=time.perf_counter() - t0, extra_dirs=dirs, force=force)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out
@@ -170,21 +176,27 @@ def run_predictions(args) -> int:
         import csv
         import io
 
-        from stars.io import write_text_atomic
+        from stars.outdir import OutDir
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = OutDir(Path(args.out), "evaluate-predictions", force=args.force)
+        out.check()
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=["method", "task", "metric", "value", "n"], lineterminator="\n")
         w.writeheader()
         for r in rows:
             w.writerow({**r, "value": repr(r["value"])})
-        for name, text in (("predictions_scores.csv", buf.getvalue()),
-                           ("predictions_scores.json", json.dumps(rows, indent=1)),
-                           ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
-                                                     f"```\n{_command_line(args)}\n```\n")):
-            write_text_atomic(out / name, text)
-        print(f"wrote {out}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
+        staged = out.staging()
+        try:
+            for name, text in (("predictions_scores.csv", buf.getvalue()),
+                               ("predictions_scores.json", json.dumps(rows, indent=1)),
+                               ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
+                                                         f"```\n{_command_line(args)}\n```\n")):
+                (staged / name).write_text(text)
+            out.publish(staged)
+        except BaseException:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise
+        print(f"wrote {out.path}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
     return 0
 
 
@@ -194,7 +206,7 @@ def run(args) -> int:
     exp = build_experiment(args)
     if not args.out:
         raise UserError("--out is required (the report folder)")
-    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress)
+    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress, force=args.force)
     print(f"wrote {out}/report.md, results.csv, results.json, plots/"
           + (", latents/" if (out / "latents").exists() else ""))
     return 0

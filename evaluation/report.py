@@ -1,7 +1,8 @@
 """Reports: Table-1-style Markdown, every number in CSV and JSON, data-efficiency plots.
 
-The folder is built under a temporary name beside the target and swapped in when complete, so
-an interrupted evaluation leaves the previous report untouched. ``results.csv`` and
+The folder is built under a temporary name beside the target and moved in when complete, so
+an interrupted evaluation leaves the previous report untouched; :mod:`stars.outdir` decides what
+it may replace (only an earlier report's own files). ``results.csv`` and
 ``results.json`` hold no timings or paths of temporary files: the same experiment and seeds give
 byte-identical files.
 
@@ -16,15 +17,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from evaluation.results import Results
-from stars.io import current_umask
+from stars.outdir import OutDir
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
 """Columns of ``results.csv``; leave-one-group-out adds ``fold`` after ``task``."""
@@ -272,15 +271,19 @@ def _slug(s: str) -> str:
 
 
 def write_report(res: Results, out_dir, title: str, command: str, config: dict, data_desc: str,
-                 elapsed: float | None = None, extra_dirs: dict[str, Path] | None = None) -> Path:
-    """Write ``report.md``, ``results.csv``, ``results.json``, ``plots/`` into ``out_dir`` atomically.
+                 elapsed: float | None = None, extra_dirs: dict[str, Path] | None = None,
+                 force: bool = False) -> Path:
+    """Write ``report.md``, ``results.csv``, ``results.json``, ``plots/`` into ``out_dir``.
 
+    The report is built in a temporary folder and published by :class:`stars.outdir.OutDir`:
+    it replaces an earlier report of ``stars evaluate`` and never deletes or overwrites anything
+    else (a folder holding other files needs ``force``, and then the report goes beside them).
     ``extra_dirs`` ({name: folder}) are moved into the report (e.g. the latent projections
     written during the run, or a rerun recording).
     """
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    out = OutDir(Path(out_dir), "evaluate", force=force)
+    out.check()
+    tmp = out.staging()
     try:
         summary = summarise(res)
         (tmp / "results.csv").write_text(results_csv(res))
@@ -304,15 +307,8 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
                                  f"(open with `rerun recording/{rrd.name}`).")
         (tmp / "report.md").write_text(render_markdown(res, summary, title, command, config,
                                                        data_desc, elapsed))
-        old = None
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            os.replace(out, old)
-        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes it 0700
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        out.publish(tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out
+    return out.path

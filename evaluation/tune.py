@@ -32,6 +32,8 @@ def add_arguments(parser):
     parser.add_argument("--epochs", type=int, default=None, help="pretraining epochs per trial")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True, help="folder for the trials' runs and best.json")
+    parser.add_argument("--force", action="store_true",
+                        help="search in a folder that holds other files (beside them, never over them)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -74,10 +76,13 @@ def probe_val_loss(run_dir, store_path, task_name: str, seed: int = 0) -> float:
 
 def run(args) -> int:
     optuna = _require_optuna()
+    from stars.outdir import OutDir
     from stars.train import pretrain
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = OutDir(Path(args.out), "tune", force=args.force)
+    folder.check()
+    folder.claim("best.json")
+    out = folder.path
 
     def objective(trial):
         over = {}
@@ -91,6 +96,7 @@ def run(args) -> int:
             else:
                 over[k] = trial.suggest_categorical(k, b[0])
         rd = out / f"trial-{trial.number:03d}"
+        folder.claim(rd.name)
         pretrain(args.data, args.config, rd, seed=args.seed, epochs=args.epochs,
                  progress=not args.no_progress, overrides=over)
         loss = probe_val_loss(rd, args.data[0], args.task, args.seed)

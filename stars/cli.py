@@ -16,7 +16,7 @@ import sys
 
 # verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
-    "quickstart": ("evaluation.quickstart", "generate, pretrain and evaluate end to end on a small budget"),
+    "quickstart": ("stars.commands.quickstart", "generate, pretrain and evaluate end to end on a small budget"),
     "generate": ("sim.generate", "simulate labelled crowds from the scenario catalogue into a store"),
     "merge": ("stars.commands.merge", "join generated shards into one store"),
     "import": ("stars.commands.importer", "import trajectories (csv, navwareset, eth-ucy) into a store"),

@@ -11,7 +11,15 @@ from stars.cli import main
 def test_quickstart_tiny(tmp_path, capsys):
     pytest.importorskip("sim.generate")
     out = tmp_path / "qs"
-    assert main(["quickstart", "--out", str(out), "--budget", "tiny", "--no-progress"]) == 0
+    out.mkdir()
+    mine = out / "mine.txt"
+    mine.write_text("not the quickstart's\n")
+    stamp = mine.stat().st_mtime_ns
+    argv = ["quickstart", "--out", str(out), "--budget", "tiny", "--no-progress"]
+    # a folder holding a file the quickstart did not write: refused, unless --force
+    assert main(argv) == 2
+    assert "stars did not write" in capsys.readouterr().err
+    assert main([*argv, "--force"]) == 0
     printed = capsys.readouterr().out
     assert str((out / "report").resolve()) in printed
     report = (out / "report" / "report.md").read_text()
@@ -20,5 +28,10 @@ def test_quickstart_tiny(tmp_path, capsys):
     res = json.loads((out / "report" / "results.json").read_text())
     assert [t["name"] for t in res["tasks"]] == ["cause", "competence", "surprise", "intention"]
     assert (out / "runs" / "tiny-he" / "checkpoints").is_dir()
-    # a second run into a non-empty folder is refused (exit 2) unless --force
-    assert main(["quickstart", "--out", str(out), "--budget", "tiny", "--no-progress"]) == 2
+    # what it wrote beside the user's file, which is untouched
+    assert mine.read_text() == "not the quickstart's\n" and mine.stat().st_mtime_ns == stamp
+    assert {"synthetic.h5", "runs", "report", "mine.txt"} <= {p.name for p in out.iterdir()}
+    # a second run into the folder of an earlier quickstart is refused (exit 2) unless --force
+    mine.unlink()
+    assert main(argv) == 2
+    assert "earlier `stars quickstart`" in capsys.readouterr().err

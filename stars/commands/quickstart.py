@@ -8,18 +8,24 @@
 4. write the report (and a rerun recording of one scene when ``rerun`` is importable) into one
    folder, whose path it prints.
 
+This is orchestration, so it lives in the wiring layer (``stars/commands``, beside the CLI): it
+is the one place besides :mod:`stars.cli` that may import every part (``sim``, ``evaluation``,
+the viewer), and it imports them only when it runs (docs/architecture.md).
+
+The folder is an :class:`stars.outdir.OutDir`: every entry is claimed in its marker before it
+is written; a folder holding other files needs ``--force`` (the quickstart then writes beside
+them and never over them), and an earlier quickstart's output is replaced only with ``--force``
+(and then only what that quickstart wrote).
+
 Budgets: ``small`` (default) aims at at most 10 minutes on 2 cores; ``tiny`` is the CI smoke
 test (well under a minute), too small for meaningful numbers.
 """
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
 from pathlib import Path
-
-from stars.errors import UserError
 
 BUDGETS = {
     "small": dict(count=400, configs=("cpu-ho", "cpu-he"), epochs=8, seeds=10,
@@ -27,13 +33,18 @@ BUDGETS = {
     "tiny": dict(count=40, configs=("tiny-ho", "tiny-he"), epochs=1, seeds=2,
                  fractions=[0.25, 1.0], mlp={"max_epochs": 5}, plots=False),
 }
+STORE = "synthetic.h5"
+ENTRIES = (STORE, f"{STORE}.summary.json", "runs", "report", ".recording")
+"""What the quickstart writes into its folder (claimed before anything is written)."""
 
 
 def add_arguments(parser):
     parser.add_argument("--out", default="quickstart", help="folder for everything (default ./quickstart)")
     parser.add_argument("--budget", default="small", choices=sorted(BUDGETS), help="small (<= 10 min) or tiny (CI)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--force", action="store_true", help="overwrite an existing quickstart folder")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an earlier quickstart in --out (only what it wrote), or write "
+                             "beside other files there (never over them)")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -43,17 +54,18 @@ def run(args) -> int:
     from evaluation.cli import evaluate
     from evaluation.experiment import Experiment
     from sim.generate import generate_store
+    from stars.outdir import OutDir
     from stars.train import pretrain
     from stars.vocab import NODE_LABEL_CAUSE, ROBOT_LABELS
 
     torch.set_num_threads(1)
     b = BUDGETS[args.budget]
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        if not args.force:
-            raise UserError(f"{out}: exists and is not empty; pass --force or choose another --out")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    folder = OutDir(Path(args.out), "quickstart", force=args.force, keep_own=True)
+    folder.check()
+    if args.force:
+        folder.clear_own()
+    folder.claim(*ENTRIES)
+    out = folder.path
     progress = not args.no_progress
     t0 = time.perf_counter()
 
@@ -61,7 +73,7 @@ def run(args) -> int:
         print(f"[{time.perf_counter() - t0:6.1f}s] {m}", file=sys.stderr)
 
     say(f"generating {b['count']} synthetic windows")
-    store = generate_store(out / "synthetic.h5", count=b["count"], seed=args.seed, progress=progress)
+    store = generate_store(out / STORE, count=b["count"], seed=args.seed, progress=progress)
     runs = []
     for cfg in b["configs"]:
         say(f"pretraining {cfg}")
@@ -91,27 +103,32 @@ def _recording(store, run_dir, out: Path, say):
     try:
         import rerun  # noqa: F401
 
-        import stars.viewer.cli  # noqa: F401
+        import stars.viewer.cli as view
     except ImportError:
         say("rerun not installed (pip install 'stars-socialnav[viz]'): no recording")
         return None
     try:
+        import argparse
         import contextlib
         import io
 
-        from stars.cli import main as stars_main
+        from stars.errors import UserError
         from stars.store import Store
 
         with Store(store) as s:
             idx = int(s.indices("test")[0]) if len(s.indices("test")) else 0
         d = out / ".recording"
         d.mkdir(exist_ok=True)
+        parser = argparse.ArgumentParser(prog="stars view")
+        view.add_arguments(parser)
+        args = parser.parse_args([str(store), "--index", str(idx), "--run", str(run_dir),
+                                  "--out", str(d / f"window{idx}.rrd"), "--no-progress"])
         buf = io.StringIO()
-        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
-            rc = stars_main(["view", str(store), "--index", str(idx), "--run", str(run_dir),
-                             "--out", str(d / f"window{idx}.rrd")])
-        if rc != 0:
-            say(f"no recording (stars view exited {rc}: {buf.getvalue().strip().splitlines()[-1:]})")
+        try:
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+                view.run(args)
+        except UserError as e:
+            say(f"no recording (stars view: {e})")
             return None
         return d
     except Exception as e:  # the recording is an optional extra: never fail the quickstart on it
