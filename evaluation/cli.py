@@ -41,12 +41,19 @@ def add_arguments(parser):
                         help="weighted-random mlp autoencoder random-forest random-encoder supervised "
                              "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
     parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME", help="robot bystander")
-    parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out"),
+    parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out", "kfold"),
                         help="split: the store's train/val/test (default); leave-one-group-out: each "
-                             "group (scene) is the test set in turn, the probe trained on the others")
+                             "group (scene) is the test set in turn, the probe trained on the others; "
+                             "kfold: repeated stratified group k-fold (--folds x --repeats), pooled")
+    parser.add_argument("--folds", type=int, default=None, metavar="K", help="kfold: folds (default 5)")
+    parser.add_argument("--repeats", type=int, default=None, metavar="R",
+                        help="kfold: repetitions, each a new seeded partition (default 5)")
     parser.add_argument("--inner-val-fraction", type=float, default=None, metavar="F",
-                        help="leave-one-group-out: share of the training groups' windows used for "
-                             "early stopping (default 0.15)")
+                        help="leave-one-group-out and kfold: share of the training groups' windows used "
+                             "for early stopping (default 0.15)")
+    parser.add_argument("--bootstrap", type=int, default=None, metavar="B",
+                        help="resamples of the 95%% bootstrap interval of each headline score "
+                             "(default 1000; 0: none)")
     parser.add_argument("--pair-readouts", nargs="+", default=None, metavar="NAME",
                         help="pair tasks: zcat ([z_i||z_j]) zsym ([z_i+z_j||abs(z_i-z_j)]) pre-mp "
                              "(edge encoder before message passing) raw (pooled edge features; "
@@ -110,8 +117,9 @@ def build_experiment(args):
         exp.ablations = list(args.ablations)
     if args.protocol is not None:
         exp.protocol = args.protocol
-    if args.inner_val_fraction is not None:
-        exp.inner_val_fraction = args.inner_val_fraction
+    for name in ("inner_val_fraction", "folds", "repeats", "bootstrap"):
+        if getattr(args, name) is not None:
+            setattr(exp, name, getattr(args, name))
     if args.pair_readouts is not None:
         exp.pair_readouts = list(args.pair_readouts)
     if args.class_weight:

@@ -10,7 +10,7 @@ An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for e
     seeds = 10
     baselines = ["weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder"]
     ablations = ["robot", "bystander"]
-    protocol = "split"                      # or "leave-one-group-out" (each scene held out in turn)
+    protocol = "split"                      # or "leave-one-group-out", or "kfold" (folds x repeats)
     pair_readouts = ["zcat", "zsym", "pre-mp", "raw"]   # pair tasks (e.g. same_group) only
 
     [[pretrain]]                            # optional: runs to pretrain first (into OUT/runs/)
@@ -90,9 +90,16 @@ class Experiment:
     batch_size: int = 64
     """Encoding batch size."""
     protocol: str = "split"
-    """``split`` (the store's train/val/test) or ``leave-one-group-out`` (each scene held out in turn)."""
+    """``split`` (the store's train/val/test), ``leave-one-group-out`` (each scene held out in turn)
+    or ``kfold`` (repeated stratified group k-fold)."""
     inner_val_fraction: float = 0.15
-    """Leave-one-group-out: share of the training groups' windows kept for early stopping."""
+    """Leave-one-group-out and kfold: share of the training groups' windows kept for early stopping."""
+    folds: int = 5
+    """kfold: folds per repetition."""
+    repeats: int = 5
+    """kfold: repetitions (each a fresh seeded partition of the groups)."""
+    bootstrap: int = 1000
+    """Resamples of the 95% bootstrap interval of every headline score (0: no intervals)."""
     pair_readouts: list[str] = field(default_factory=lambda: list(PAIR_READOUTS))
     """Pair-task readouts (``zcat``, ``zsym``, ``pre-mp`` per run; ``raw``, the pooled edge-feature baseline)."""
     pair_class_weight: bool = True
@@ -137,6 +144,10 @@ class Experiment:
         for r in self.pair_readouts:
             if r not in PAIR_READOUTS:
                 raise UserError(f"{where}: unknown pair readout {r!r}; known: {list(PAIR_READOUTS)}")
+        for name, low in (("folds", 2), ("repeats", 1), ("bootstrap", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise UserError(f"{where}: {name} must be an integer >= {low}, got {v!r}")
         if not 0.0 < float(self.inner_val_fraction) < 1.0:
             raise UserError(f"{where}: inner_val_fraction must be in (0, 1), got {self.inner_val_fraction!r}")
         _ = self.seed_list
@@ -273,9 +284,7 @@ def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool 
     finally:
         store.close()
     res = ctx.res
-    if exp.protocol != "split":
-        res.add_pooled()
-        res.add_fold_means()
+    res.finish()
     fold_counts(res, ctx.tds, exp.protocol)
     res.extra["costly_seeds"] = ctx.seeds[:ctx.k_costly]
     return res
@@ -289,7 +298,7 @@ def _context(exp: Experiment, store, out_dir, tasks_override) -> Context:
     table = LabelTable.from_store(store, pair_names=[t.name for t in tasks if t.level == "pair"])
     if not tasks:
         raise UserError(f"{exp.data}: the store has no labels to probe")
-    res = Results(fractions=list(exp.fractions), tasks=tasks)
+    res = Results(fractions=list(exp.fractions), tasks=tasks, protocol=exp.protocol, n_boot=exp.bootstrap)
     runs = [load_run_checked(r) for r in exp.runs]
     for r in runs:
         check_run_dataset(r.dir, r.infos, info, exp.allow_transfer, r.config.variant)
@@ -317,7 +326,7 @@ def _context(exp: Experiment, store, out_dir, tasks_override) -> Context:
     # test split; the other protocols have no such split (and a fold's would be one of many).
     split = exp.protocol == "split"
     if not split and exp.latent_plots and runs and any(td.task.level == "node" for td in tds):
-        res.notes.append("Latent space (projections, silhouette, k-NN): skipped under leave-one-group-out "
+        res.notes.append(f"Latent space (projections, silhouette, k-NN): skipped under {exp.protocol} "
                          "(it is measured on the store's own train/test split; run with --protocol split).")
     pcfg = ProbeConfig(**{**exp.probe, "class_weight": exp.class_weight or exp.probe.get("class_weight", False)})
     return Context(

@@ -58,6 +58,30 @@ def _lookup(summary, fold: str | None = None):
     return {(s["method"], s["task"], s["metric"], s["fraction"]): s for s in summary if s.get("fold") == fold}
 
 
+def headline_fold(res: Results, task) -> str | None:
+    """The fold whose rows are the task's headline (``None``: the store's split, or not recorded)."""
+    return res.headline.get(task.name) or None
+
+
+def _intervals(res: Results, task, fold: str | None) -> dict:
+    """``{(method, fraction): (lo, hi)}`` of the task's headline intervals."""
+    return {(i["method"], i["fraction"]): (i["lo"], i["hi"]) for i in res.intervals
+            if i["task"] == task.name and i["metric"] == task.headline and (i["fold"] or None) == fold}
+
+
+def headline_description(res: Results, task) -> str:
+    """What the task's headline rows are, in words (empty under the store's split)."""
+    fold = headline_fold(res, task)
+    if fold == "pooled":
+        if res.protocol == "kfold":
+            return ("pooled: per repetition, every fold's out-of-fold predictions scored at once; "
+                    "mean ± std over repetitions and seeds")
+        return "pooled: every held-out group's out-of-fold predictions scored at once"
+    if fold == "mean":
+        return "the mean over the held-out groups"
+    return ""
+
+
 def _md(name: str) -> str:
     """A method name safe inside a Markdown table cell."""
     return name.replace("|", "\\|")
@@ -71,19 +95,25 @@ def results_csv(res: Results) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     folds = _has_folds(res)
-    w.writerow(CSV_FIELDS[:2] + ("fold",) + CSV_FIELDS[2:] if folds else CSV_FIELDS)
+    repeats = any("repeat" in r for r in res.rows)
+    extra = ("fold",) * folds + ("repeat",) * repeats
+    w.writerow(CSV_FIELDS[:2] + extra + CSV_FIELDS[2:])
     for r in res.rows:
-        w.writerow([r["method"], r["task"], *([r.get("fold", "")] if folds else []), r["metric"],
+        w.writerow([r["method"], r["task"], *([r.get("fold", "")] if folds else []),
+                    *([r.get("repeat", "")] if repeats else []), r["metric"],
                     repr(float(r["fraction"])), r["seed"], repr(float(r["value"]))])
     return buf.getvalue()
 
 
-def headline_table(res: Results, task, summary) -> str:
-    """Markdown table method x fraction of the task's headline metric, best mean in bold."""
-    look = _lookup(summary)
-    metric = task.headline
+def headline_table(res: Results, task, summary, metric: str | None = None) -> str:
+    """Markdown table method x fraction of the task's headline metric (or ``metric``), best mean
+    in bold, with the 95% bootstrap interval of the headline in brackets."""
+    fold = headline_fold(res, task)
+    look = _lookup(summary, fold)
+    metric = metric or task.headline
+    ci = _intervals(res, task, fold) if metric == task.headline else {}
     methods = [m for m in res.methods if (m, task.name, metric, res.fractions[0]) in look]
-    n_max = max((s["n"] for s in summary), default=0)
+    n_max = max((look[(m, task.name, metric, res.fractions[0])]["n"] for m in methods), default=0)
     best = {}
     for f in res.fractions:
         vals = [look[(m, task.name, metric, f)]["mean"] for m in methods]
@@ -95,11 +125,14 @@ def headline_table(res: Results, task, summary) -> str:
         for f in res.fractions:
             s = look[(m, task.name, metric, f)]
             txt = f"{s['mean']:.3f} ± {s['std']:.3f}"
+            if (m, f) in ci and np.isfinite(ci[(m, f)]).all():
+                txt += " [{:.3f}, {:.3f}]".format(*ci[(m, f)])
             if best[f] is not None and np.isclose(s["mean"], best[f], rtol=0, atol=5e-4):
                 txt = f"**{txt}**"
             cells.append(txt)
         n = look[(m, task.name, metric, res.fractions[0])]["n"]
-        lines.append(f"| {_md(m)}{'' if n == n_max else f' ({n} seeds)'} | " + " | ".join(cells) + " |")
+        unit = "runs" if fold == "pooled" and res.protocol == "kfold" else "seeds"
+        lines.append(f"| {_md(m)}{'' if n == n_max else f' ({n} {unit})'} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -111,11 +144,13 @@ def fold_table(res: Results, task, summary, fraction: float) -> str:
     """Leave-one-group-out: method x held-out group at one fraction (pair tasks: ``F1 / AP``),
     then the mean over the groups and the pooled figure; groups as rows when there are more than
     ``TRANSPOSE_GROUPS``."""
-    folds = res.folds.get(task.name, [])
+    # k-fold folds are arbitrary deals of groups (25 of them at 5 x 5): only their mean and pooled figure
+    folds = res.folds.get(task.name, []) if res.protocol != "kfold" else []
     pair = task.headline == "ap"
     metrics = ["f1", "ap"] if pair else [task.headline]
     looks = {f: _lookup(summary, f) for f in [*folds, "mean", "pooled"]}
-    methods = [m for m in res.methods if (m, task.name, metrics[0], fraction) in looks["mean"]]
+    methods = [m for m in res.methods
+               if any((m, task.name, metrics[0], fraction) in looks[g] for g in ("mean", "pooled"))]
 
     def cell(m, g):
         s = [looks[g].get((m, task.name, k, fraction)) for k in metrics]
@@ -129,8 +164,7 @@ def fold_table(res: Results, task, summary, fraction: float) -> str:
             label = {"mean": "**mean**", "pooled": "**pooled**"}.get(g, g)
             lines.append(f"| {label} | " + " | ".join(cell(m, g) for m in methods) + " |")
         return "\n".join(lines)
-    lines = ["| Method | " + " | ".join(f"{g}{unit}" for g in folds)
-             + f" | mean{unit} | pooled{unit} |",
+    lines = ["| Method | " + " | ".join(f"{g}{unit}" for g in [*folds, "mean", "pooled"]) + " |",
              "|---|" + "---|" * (len(folds) + 2)]
     for m in methods:
         cells = [cell(m, g) for g in [*folds, "mean", "pooled"]]
@@ -140,7 +174,7 @@ def fold_table(res: Results, task, summary, fraction: float) -> str:
 
 def class_table(res: Results, task, summary, fraction: float) -> str:
     """Per-class F1, accuracy and probability of agreement of every method at one fraction."""
-    look = _lookup(summary)
+    look = _lookup(summary, headline_fold(res, task))
     metrics = [f"f1/{c}" for c in task.classes] + ["accuracy", "pa"]
     head = [f"F1 {c}" for c in task.classes] + ["accuracy", "PA"]
     if task.headline == "ap":
@@ -162,7 +196,7 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    look = _lookup(summary)
+    look = _lookup(summary, headline_fold(res, task))
     shown = [m for m in res.methods if (m, task.name, task.headline, res.fractions[0]) in look]
     many = len(shown) > 8  # legend beside the axes, and line styles once the 10 colours repeat
     fig, ax = plt.subplots(figsize=(9.5 if many else 6.5, 4.2))
@@ -181,8 +215,9 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
     ax.set_xticks(x)
     ax.set_xticklabels([_pct(f) for f in res.fractions])
     ax.set_xlabel("labelled training data")
+    what = {"mean": " (mean over held-out groups)", "pooled": " (pooled out-of-fold)"}
     ax.set_ylabel(METRIC_NAMES.get(task.headline, task.headline)
-                  + (" (mean over held-out groups)" if _has_folds(res) else ""))
+                  + what.get(headline_fold(res, task) or ("mean" if _has_folds(res) else ""), ""))
     ax.set_title(task.label)
     ax.grid(alpha=0.3)
     if many:
@@ -197,13 +232,26 @@ def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
 
 def render_markdown(res: Results, summary, title: str, command: str, config: dict,
                     data_desc: str, elapsed: float | None) -> str:
-    logo = res.extra.get("protocol") == "leave-one-group-out"
-    if logo:
-        stopping = (f"early stopping on an inner validation share ({res.extra.get('inner_val_fraction', 0.15):g}, "
-                    "seeded) of the training groups' windows; leave one group out: every number in the "
-                    "main tables is the mean over the held-out groups")
+    protocol = res.extra.get("protocol", "split")
+    inner = (f"early stopping on an inner validation share ({res.extra.get('inner_val_fraction', 0.15):g}, "
+             "seeded) of the training groups' windows; ")
+    if protocol == "leave-one-group-out":
+        stopping = inner + ("leave one group out: the main tables show the mean over the held-out groups, "
+                            "or the pooled out-of-fold figure where the groups hold one class each (said "
+                            "under the task's heading)")
+    elif protocol == "kfold":
+        k = res.extra.get("kfold", {})
+        stopping = inner + (f"repeated stratified group k-fold ({k.get('folds', '?')} folds x "
+                            f"{k.get('repeats', '?')} repetitions): the main tables show the pooled "
+                            "out-of-fold figure")
     else:
         stopping = "early stopping on the validation split"
+    if res.intervals:
+        n_boot = res.n_boot
+        ci = (f" In brackets: the 95% bootstrap interval of the headline (mean over seeds), {n_boot} "
+              "resamples (seeded) of the test groups, or of the held-out groups for a mean over them.")
+    else:
+        ci = ""
     parts = [f"# Evaluation: {title}", "",
              f"Probed store: {data_desc}", ""]
     tr = res.extra.get("transfer")
@@ -214,7 +262,7 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
     parts += ["Frozen representations, one linear probe per task on standardised readouts "
               "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
               f"named in the method), {stopping}; nested stratified label subsets shared by every "
-              "method of a seed. Mean ± std over seeds; best mean per column in bold.", ""]
+              "method of a seed. Mean ± std over seeds; best mean per column in bold." + ci, ""]
     counts = res.extra.get("counts", {})
     fold_counts = res.extra.get("fold_counts", {})
     for task in res.tasks:
@@ -225,17 +273,30 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
             parts += [f"{task.level}-level task; items train/val/test {c['train']}/{c['val']}/{c['test']}; "
                       f"labelled subset sizes {sizes}.", ""]
         fc = fold_counts.get(task.name, {})
-        if fc:
+        if fc and protocol == "kfold":
+            tests = [v["test"] for v in fc.values()]
+            parts += [f"{task.level}-level task, {len(fc)} folds in all; test items per fold "
+                      f"{min(tests)}-{max(tests)}.", ""]
+        elif fc:
             desc = "; ".join(f"{g}: {v['train']}/{v['val']}/{v['test']}"
                              + (f" ({v['test_positive']} {task.classes[1]!r})" if v.get("test_positive") is not None else "")
                              for g, v in fc.items())
             parts += [f"{task.level}-level task, leave one group out; items train/val/test per held-out "
                       f"group: {desc}.", ""]
+        if headline_description(res, task):
+            parts += [f"Headline: {headline_description(res, task)}.", ""]
         parts += [headline_table(res, task, summary), ""]
-        if res.folds.get(task.name):
+        if any(s["task"] == task.name and s["metric"] == "macro_f1_present" for s in summary):
+            parts += ["Macro F1 over the classes present in the scored items (see the notes):", "",
+                      headline_table(res, task, summary, metric="macro_f1_present"), ""]
+        if res.folds.get(task.name) and protocol == "kfold":
+            parts += [f"Mean over the folds and pooled figure at {_pct(res.fractions[-1])} of the labels "
+                      "(the mean counts folds whose test items hold two classes or more):", "",
+                      fold_table(res, task, summary, res.fractions[-1]), ""]
+        elif res.folds.get(task.name):
             parts += [f"Per held-out group at {_pct(res.fractions[-1])} of the labels (mean: over the "
-                      "groups, the headline; pooled: every group's out-of-fold predictions scored at once; "
-                      "mean over seeds):", "",
+                      "groups with two classes or more; pooled: every group's out-of-fold predictions "
+                      "scored at once; mean over seeds):", "",
                       fold_table(res, task, summary, res.fractions[-1]), ""]
         parts += [f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
                   f"Per class at {_pct(res.fractions[-1])} of the labels:", "",
@@ -294,7 +355,8 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
                            subset=None if t.subset is None else list(t.subset), headline=t.headline)
                       for t in res.tasks],
             "summary": summary, "rows": res.rows, "latent_space": res.latent_stats,
-            "notes": res.notes, "extra": res.extra, "folds": res.folds}, indent=1, sort_keys=True, default=str))
+            "notes": res.notes, "extra": res.extra, "folds": res.folds, "protocol": res.protocol,
+            "headline": res.headline, "intervals": res.intervals}, indent=1, sort_keys=True, default=str))
         (tmp / "plots").mkdir()
         for task in res.tasks:
             plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")

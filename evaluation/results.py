@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from evaluation.metrics import task_metrics
+from evaluation.metrics import per_class_f1, task_metrics
 from evaluation.tasks import Items, Task
 
 
@@ -28,7 +28,10 @@ class TaskData:
     """``[S, n_train]`` entry levels (:func:`evaluation.subsets.entry_levels`)."""
     num_fractions: int
     fold: str = ""
-    """Held-out group of a leave-one-group-out fold (``""`` under the store's split)."""
+    """Name of the fold: the held-out group (leave-one-group-out), ``r<repeat>f<k>`` (kfold);
+    ``""`` under the store's split."""
+    repeat: int = 0
+    """Repetition of the k-fold partition the fold belongs to (0 otherwise)."""
 
     @property
     def y_train(self):
@@ -42,13 +45,18 @@ class TaskData:
     def y_test(self):
         return self.items.y[self.test]
 
+    @property
+    def test_units(self) -> np.ndarray:
+        """What the bootstrap resamples: the test items' groups, or the items when groups are unknown."""
+        return self.items.group[self.test] if self.items.group is not None else self.test
+
 
 @dataclass
 class Results:
     """Every number of an experiment."""
 
     rows: list[dict] = field(default_factory=list)
-    """``{method, task, metric, fraction, seed, value}``."""
+    """``{method, task, metric, fraction, seed, value}`` (and ``fold``, ``repeat`` under the other protocols)."""
     methods: list[str] = field(default_factory=list)
     tasks: list[Task] = field(default_factory=list)
     fractions: list[float] = field(default_factory=list)
@@ -57,51 +65,106 @@ class Results:
     latent_stats: list[dict] = field(default_factory=list)
     """``{method, task, silhouette, knn_accuracy, k, png}``."""
     extra: dict = field(default_factory=dict)
+    protocol: str = "split"
+    """``split``, ``leave-one-group-out`` or ``kfold``."""
+    n_boot: int = 1000
+    """Resamples of the bootstrap intervals (0: none)."""
+    intervals: list[dict] = field(default_factory=list)
+    """``{method, task, metric, fold, fraction, lo, hi, units, n_units}``: 95% bootstrap interval of
+    each headline (see :mod:`evaluation.bootstrap`)."""
+    headline: dict[str, str] = field(default_factory=dict)
+    """``{task: fold of its headline rows}``: ``""`` (the store's split), ``mean`` or ``pooled``."""
 
     folds: dict[str, list[str]] = field(default_factory=dict)
-    """Leave-one-group-out: ``{task: [held-out groups scored]}`` (empty under the store's split)."""
+    """``{task: [folds scored]}`` (empty under the store's split)."""
     oof: dict[tuple, list] = field(default_factory=dict, repr=False)
-    """Leave-one-group-out: ``{(method, task): [(fold data, preds, scores, seeds)]}``, the
-    out-of-fold predictions :meth:`add_pooled` scores at once."""
+    """``{(method, task): [(fold data, preds, scores, seeds)]}``, the out-of-fold predictions
+    :meth:`add_pooled` scores at once."""
+    fold_classes: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
+    """``{(task, fold): classes among its test items}``."""
 
     def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int],
             scores: np.ndarray | None = None):
         """Score ``preds [S, F, n_test]`` (and positive-class ``scores``, pair tasks) and append the rows.
 
-        Rows of a leave-one-group-out fold carry ``fold`` (the held-out group).
+        Rows of a fold carry ``fold``; under the store's split the headline gets its interval and,
+        when classes are missing from the test split, ``macro_f1_present``.
         """
         t = td.task
-        m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset,
-                         scores=scores if t.level == "pair" else None)
+        scores = scores if t.level == "pair" else None
+        m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset, scores=scores)
         if method not in self.methods:
             self.methods.append(method)
         extra = {"fold": td.fold} if td.fold else {}
         if td.fold:
             self.oof.setdefault((method, t.name), []).append((td, preds, scores, list(seeds)))
-        for name, v in m.items():
-            for s, seed in enumerate(seeds):
-                for f, frac in enumerate(self.fractions):
-                    self.rows.append(dict(method=method, task=t.name, metric=name, fraction=frac,
-                                          seed=int(seed), value=float(v[s, f]), **extra))
+            self.fold_classes[(t.name, td.fold)] = len(np.unique(td.y_test))
+        else:
+            m.update(self._present(t, td.y_test, preds))
+            self._interval(method, t, "", td.y_test, preds, td.test_units, scores)
+        self._rows(method, t.name, m, seeds, extra)
 
     def add_probe(self, method: str, td: TaskData, out: tuple, seeds: list[int]):
         """:meth:`add` for a probe's ``(predictions, scores)``."""
         self.add(method, td, out[0], seeds, out[1])
 
+    def _rows(self, method, task_name, metrics, seeds, extra):
+        for name, v in metrics.items():
+            for s, seed in enumerate(seeds):
+                for f, frac in enumerate(self.fractions):
+                    self.rows.append(dict(method=method, task=task_name, metric=name, fraction=frac,
+                                          seed=int(seed), value=float(v[s, f]), **extra))
+
+    def _present(self, t: Task, y: np.ndarray, preds) -> dict[str, np.ndarray]:
+        """``{"macro_f1_present": ...}`` when classes of the macro F1 are missing from ``y`` (and a note)."""
+        sel = list(range(len(t.classes))) if t.subset is None else list(t.subset)
+        have = set(np.unique(y).tolist())
+        missing = [t.classes[c] for c in sel if c not in have]
+        if not missing:
+            return {}
+        where = "the pooled out-of-fold items" if self.protocol != "split" else "the test split"
+        if t.binary:
+            text = (f"{t.name}: {where} hold no {missing[0]!r} item"
+                    + (": its F1 is 0 for every method." if missing[0] == t.classes[1] else "."))
+            if text not in self.notes:
+                self.notes.append(text)
+            return {}
+        present = [c for c in sel if c in have]
+        text = (f"{t.name}: {where} hold {len(present)} of the {len(sel)} classes of the macro F1 (none of "
+                f"{', '.join(map(repr, missing))}); a class without items has F1 0 for every method, so the "
+                f"macro F1 is at most {len(present) / len(sel):.3f}; `macro_f1_present` (the table after "
+                "the headline) averages over the present classes only.")
+        if text not in self.notes:
+            self.notes.append(text)
+        per = per_class_f1(y, preds, len(t.classes))
+        return {"macro_f1_present": per[..., present].mean(axis=-1)}
+
+    def _interval(self, method, t: Task, fold: str, y, preds, units, scores=None):
+        if not self.n_boot or (t.headline == "ap" and scores is None):
+            return
+        from evaluation.bootstrap import interval
+
+        lo, hi, n_units = interval(t, y, preds, units, self.n_boot, scores)
+        for f, frac in enumerate(self.fractions):
+            self.intervals.append(dict(method=method, task=t.name, metric=t.headline, fold=fold, fraction=frac,
+                                       lo=float(lo[f]), hi=float(hi[f]), units="groups", n_units=int(n_units)))
+
     def add_fold_means(self):
-        """Rows ``fold = "mean"``: per method, task, metric, fraction and seed, the mean over the folds."""
+        """Rows ``fold = "mean"``: per method, task, metric, fraction and seed, the mean over the
+        folds whose test items hold two classes at least (a fold of one class caps its macro F1
+        at 1/C and says nothing of the others)."""
         acc: dict[tuple, list[float]] = {}
         for r in self.rows:
-            if r.get("fold", "") not in ("", "mean", "pooled"):
+            fold = r.get("fold", "")
+            if fold not in ("", "mean", "pooled") and self.fold_classes.get((r["task"], fold), 2) >= 2:
                 acc.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r["seed"]), []).append(r["value"])
         for (m, t, k, f, s), v in acc.items():
             self.rows.append(dict(method=m, task=t, metric=k, fraction=f, seed=s,
                                   value=float(np.mean(v)), fold="mean"))
 
-
     def add_pooled(self):
-        """Rows ``fold = "pooled"``: per method, task and seed, the out-of-fold predictions (and
-        scores) of every held-out group concatenated and scored once.
+        """Rows ``fold = "pooled"``: per method, task and seed (and repetition, kfold), the
+        out-of-fold predictions (and scores) of every fold concatenated and scored once.
 
         Only for a method scored on every fold of the task (with the same seeds); the AP only
         where every fold has scores.
@@ -113,14 +176,81 @@ class Results:
             if any(p[3] != seeds for p in parts):
                 continue
             t = parts[0][0].task
-            y = np.concatenate([p[0].y_test for p in parts])
-            preds = np.concatenate([np.asarray(p[1]) for p in parts], axis=-1)
-            scores = None
-            if t.level == "pair" and all(p[2] is not None for p in parts):
-                scores = np.concatenate([np.asarray(p[2]) for p in parts], axis=-1)
-            m = task_metrics(y, preds, t.classes, t.binary, t.subset, scores=scores)
-            for name, v in m.items():
-                for s, seed in enumerate(seeds):
-                    for f, frac in enumerate(self.fractions):
-                        self.rows.append(dict(method=method, task=task_name, metric=name, fraction=frac,
-                                              seed=int(seed), value=float(v[s, f]), fold="pooled"))
+            repeats: dict[int, list] = {}
+            for p in parts:
+                repeats.setdefault(p[0].repeat, []).append(p)
+            pooled = []
+            for rep, ps in sorted(repeats.items()):
+                test = np.concatenate([p[0].test for p in ps])
+                y = ps[0][0].items.y[test]
+                preds = np.concatenate([np.asarray(p[1]) for p in ps], axis=-1)
+                scores = None
+                if t.level == "pair" and all(p[2] is not None for p in ps):
+                    scores = np.concatenate([np.asarray(p[2]) for p in ps], axis=-1)
+                m = task_metrics(y, preds, t.classes, t.binary, t.subset, scores=scores)
+                m.update(self._present(t, y, preds))
+                self._rows(method, task_name, m, seeds,
+                           {"fold": "pooled", **({"repeat": rep} if self.protocol == "kfold" else {})})
+                pooled.append((test, preds, scores))
+            self._pooled_interval(method, t, parts[0][0].items, pooled)
+
+    def _pooled_interval(self, method, t: Task, items: Items, pooled):
+        """Interval of the pooled headline, the repetitions' predictions stacked as more seeds."""
+        orders = [np.argsort(test, kind="stable") for test, _, _ in pooled]
+        tests = [test[o] for (test, _, _), o in zip(pooled, orders, strict=True)]
+        if any(not np.array_equal(tests[0], x) for x in tests[1:]):
+            return  # repetitions of different items: no common resample
+        preds = np.concatenate([p[..., o] for (_, p, _), o in zip(pooled, orders, strict=True)], axis=0)
+        scores = None
+        if all(s is not None for _, _, s in pooled):
+            scores = np.concatenate([s[..., o] for (_, _, s), o in zip(pooled, orders, strict=True)], axis=0)
+        test = tests[0]
+        units = items.group[test] if items.group is not None else test
+        self._interval(method, t, "pooled", items.y[test], preds, units, scores)
+
+    def finish(self):
+        """After every method: pooled and mean rows, each task's headline and its intervals."""
+        if self.protocol == "split":
+            self.headline = {t.name: "" for t in self.tasks}
+            return
+        self.add_pooled()
+        self.add_fold_means()
+        for t in self.tasks:
+            folds = self.folds.get(t.name, [])
+            single = [f for f in folds if self.fold_classes.get((t.name, f), 2) < 2]
+            if self.protocol == "kfold" or single:
+                self.headline[t.name] = "pooled"
+            else:
+                self.headline[t.name] = "mean"
+                self._mean_intervals(t, folds)
+            if single and self.protocol == "leave-one-group-out":
+                kept = len(folds) - len(single)
+                self.notes.append(
+                    f"{t.name}: {len(single)} of the {len(folds)} held-out groups hold one class only (a label "
+                    "constant within groups gives every fold one class, and a fold's macro F1 is then at "
+                    f"most 1/{len(t.classes)}): the headline is the pooled figure (every group's out-of-fold "
+                    "predictions scored at once); "
+                    + (f"the mean over groups counts the {kept} groups with two classes or more."
+                       if kept else "no mean over groups is given."))
+
+    def _mean_intervals(self, t: Task, folds: list[str]):
+        """Interval of the mean over folds: the folds (one group each) resampled."""
+        if not self.n_boot or not folds:
+            return
+        from evaluation.bootstrap import fold_mean_interval
+
+        vals: dict[str, dict[tuple, float]] = {}
+        for r in self.rows:
+            if r["task"] == t.name and r["metric"] == t.headline and r.get("fold") in folds:
+                vals.setdefault(r["method"], {})[(r["fold"], r["seed"], r["fraction"])] = r["value"]
+        for method, v in vals.items():
+            seeds = sorted({k[1] for k in v})
+            try:
+                a = np.array([[[v[(g, s, f)] for f in self.fractions] for s in seeds] for g in folds])
+            except KeyError:
+                continue  # not scored on every fold
+            lo, hi, k = fold_mean_interval(t.name, a, self.n_boot)
+            for f, frac in enumerate(self.fractions):
+                self.intervals.append(dict(method=method, task=t.name, metric=t.headline, fold="mean",
+                                           fraction=frac, lo=float(lo[f]), hi=float(hi[f]), units="groups",
+                                           n_units=int(k)))

@@ -353,12 +353,12 @@ def test_pooled_scores_the_concatenated_out_of_fold_predictions():
 
     from evaluation.tasks import Task
 
-    res = _fake_logo_results([[1], [0, 1]], [[1], [0, 0]])
+    res = _fake_logo_results([[1, 0], [0, 1]], [[1, 0], [0, 0]])
 
     def val(method, fold, metric="f1"):
         return [r["value"] for r in res.rows if r["method"] == method and r.get("fold") == fold
                 and r["metric"] == metric]
-    # by hand: fold F1 1 and 0, mean 0.5; pooled y = 1 0 1, pred = 1 0 0: tp 1, fn 1 -> 2/3
+    # by hand: fold F1 1 and 0, mean 0.5; pooled y = 1 0 0 1, pred = 1 0 0 0: tp 1, fn 1 -> 2/3
     assert val("M", "grp0") == [1.0] and val("M", "grp1") == [0.0]
     assert val("M", "mean") == [0.5] and val("M", "pooled") == [pytest.approx(2 / 3)]
     assert val("partial", "pooled") == [] and val("partial", "mean") == [0.0]
@@ -389,7 +389,7 @@ def test_report_under_leave_one_group_out_says_what_it_did():
     assert "| Held-out group | M |" in md
     assert f"| grp{k - 1} | 0.667 |" in md and "| **mean** | 0.667 |" in md and "| **pooled** | 0.667 |" in md
     # few groups: methods are the rows, with mean and pooled columns
-    res = _fake_logo_results([[1], [0, 1]], [[1], [0, 0]])
+    res = _fake_logo_results([[1, 0], [0, 1]], [[1, 0], [0, 0]])
     md = render_markdown(res, summarise(res), "t", "cmd", {}, "store", None)
     assert "| Method | grp0 | grp1 | mean | pooled |" in md and "| M | 1.000 | 0.000 | 0.500 | 0.667 |" in md
     assert "early stopping on the validation split" in md  # no protocol recorded: the store's split
