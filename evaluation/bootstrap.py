@@ -22,6 +22,8 @@ import numpy as np
 
 BOOT_STREAM = 0xB007
 LEVEL = 0.95
+FEW_UNITS = 10
+"""Fewer groups than this get a note: a percentile bootstrap of few clusters is rough."""
 AP_CHUNK = 128
 """Resamples per step of the average precision (bounds the memory at ``AP_CHUNK x n``)."""
 

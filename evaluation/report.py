@@ -69,6 +69,23 @@ def _intervals(res: Results, task, fold: str | None) -> dict:
             if i["task"] == task.name and i["metric"] == task.headline and (i["fold"] or None) == fold}
 
 
+def interval_description(res: Results, task) -> str:
+    """What the task's intervals resample, and a caution when that is one or a few groups."""
+    from evaluation.bootstrap import FEW_UNITS
+
+    n = res.interval_units.get((task.name, res.headline.get(task.name, "")))
+    if n is None or not res.n_boot:
+        return ""
+    what = "held-out groups" if res.headline.get(task.name) == "mean" else "groups of the scored items"
+    if n < 2:
+        return ("No bootstrap interval: the scored items come from one group, and one scene cannot "
+                "show how much the score varies from scene to scene.")
+    if n < FEW_UNITS:
+        return (f"The intervals resample {n} {what}: with so few they are rough, and rather too "
+                "narrow than too wide.")
+    return f"The intervals resample {n} {what}."
+
+
 def headline_description(res: Results, task) -> str:
     """What the task's headline rows are, in words (empty under the store's split)."""
     fold = headline_fold(res, task)
@@ -285,6 +302,9 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
                       f"group: {desc}.", ""]
         if headline_description(res, task):
             parts += [f"Headline: {headline_description(res, task)}.", ""]
+        ci_line = interval_description(res, task)
+        if ci_line:
+            parts += [ci_line, ""]
         parts += [headline_table(res, task, summary), ""]
         if any(s["task"] == task.name and s["metric"] == "macro_f1_present" for s in summary):
             parts += ["Macro F1 over the classes present in the scored items (see the notes):", "",
@@ -356,7 +376,9 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
                       for t in res.tasks],
             "summary": summary, "rows": res.rows, "latent_space": res.latent_stats,
             "notes": res.notes, "extra": res.extra, "folds": res.folds, "protocol": res.protocol,
-            "headline": res.headline, "intervals": res.intervals}, indent=1, sort_keys=True, default=str))
+            "headline": res.headline, "intervals": res.intervals,
+            "interval_units": [dict(task=k[0], fold=k[1], groups=v) for k, v in res.interval_units.items()]},
+            indent=1, sort_keys=True, default=str))
         (tmp / "plots").mkdir()
         for task in res.tasks:
             plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")

@@ -74,6 +74,8 @@ class Results:
     each headline (see :mod:`evaluation.bootstrap`)."""
     headline: dict[str, str] = field(default_factory=dict)
     """``{task: fold of its headline rows}``: ``""`` (the store's split), ``mean`` or ``pooled``."""
+    interval_units: dict[tuple[str, str], int] = field(default_factory=dict)
+    """``{(task, fold): groups resampled}`` (an interval needs two at least)."""
 
     folds: dict[str, list[str]] = field(default_factory=dict)
     """``{task: [folds scored]}`` (empty under the store's split)."""
@@ -122,15 +124,15 @@ class Results:
         missing = [t.classes[c] for c in sel if c not in have]
         if not missing:
             return {}
-        where = "the pooled out-of-fold items" if self.protocol != "split" else "the test split"
+        where = "the pooled out-of-fold items hold" if self.protocol != "split" else "the test split holds"
         if t.binary:
-            text = (f"{t.name}: {where} hold no {missing[0]!r} item"
+            text = (f"{t.name}: {where} no {missing[0]!r} item"
                     + (": its F1 is 0 for every method." if missing[0] == t.classes[1] else "."))
             if text not in self.notes:
                 self.notes.append(text)
             return {}
         present = [c for c in sel if c in have]
-        text = (f"{t.name}: {where} hold {len(present)} of the {len(sel)} classes of the macro F1 (none of "
+        text = (f"{t.name}: {where} {len(present)} of the {len(sel)} classes of the macro F1 (none of "
                 f"{', '.join(map(repr, missing))}); a class without items has F1 0 for every method, so the "
                 f"macro F1 is at most {len(present) / len(sel):.3f}; `macro_f1_present` (the table after "
                 "the headline) averages over the present classes only.")
@@ -145,9 +147,17 @@ class Results:
         from evaluation.bootstrap import interval
 
         lo, hi, n_units = interval(t, y, preds, units, self.n_boot, scores)
+        if not self._enough_units(t, fold, n_units):
+            return
         for f, frac in enumerate(self.fractions):
             self.intervals.append(dict(method=method, task=t.name, metric=t.headline, fold=fold, fraction=frac,
                                        lo=float(lo[f]), hi=float(hi[f]), units="groups", n_units=int(n_units)))
+
+    def _enough_units(self, t: Task, fold: str, n_units: int) -> bool:
+        """Record how many groups the task's headline intervals resample; False for one group
+        (resampling one group cannot show how scores vary between groups)."""
+        self.interval_units[(t.name, fold)] = int(n_units)
+        return n_units >= 2
 
     def add_fold_means(self):
         """Rows ``fold = "mean"``: per method, task, metric, fraction and seed, the mean over the
@@ -250,6 +260,8 @@ class Results:
             except KeyError:
                 continue  # not scored on every fold
             lo, hi, k = fold_mean_interval(t.name, a, self.n_boot)
+            if not self._enough_units(t, "mean", k):
+                continue
             for f, frac in enumerate(self.fractions):
                 self.intervals.append(dict(method=method, task=t.name, metric=t.headline, fold="mean",
                                            fraction=frac, lo=float(lo[f]), hi=float(hi[f]), units="groups",

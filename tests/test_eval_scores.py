@@ -82,7 +82,7 @@ def test_default_split_missing_classes_is_noted_with_the_present_class_macro_f1(
         test_groups = sorted({s.groups[i] for i in s.indices("test")})
     assert len(test_groups) == 1  # 9 scenes at 0.8/0.1/0.1: one test scene, one mood of three
     res = run_experiment(_exp(store), progress=False)
-    note = [n for n in res.notes if n.startswith("mood: the test split hold")]
+    note = [n for n in res.notes if n.startswith("mood: the test split holds")]
     assert len(note) == 1 and "1 of the 3 classes" in note[0] and "at most 0.333" in note[0]
     full, present = _rows(res, "macro_f1"), _rows(res, "macro_f1_present")
     assert len(full) == len(present) == 2
@@ -95,10 +95,9 @@ def test_default_split_missing_classes_is_noted_with_the_present_class_macro_f1(
                  "--out", str(tmp_path / "rep")]) == 0
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "Macro F1 over the classes present" in md and "macro_f1_present" in md
-    assert "95% bootstrap interval" in md
-    ci = json.loads((tmp_path / "rep" / "results.json").read_text())["intervals"]
-    assert {(i["method"], i["metric"], i["n_units"]) for i in ci} == {
-        ("Weighted random", "macro_f1", 1), ("Linear (raw)", "macro_f1", 1)}
+    # one test scene: no interval, and the report says why
+    assert "No bootstrap interval: the scored items come from one group" in md
+    assert json.loads((tmp_path / "rep" / "results.json").read_text())["intervals"] == []
 
 
 def test_leave_one_group_out_of_a_label_constant_within_groups_takes_the_pooled_headline(scenes):
