@@ -41,12 +41,19 @@ def add_arguments(parser):
                         help="weighted-random mlp autoencoder random-forest random-encoder supervised "
                              "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
     parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME", help="robot bystander")
-    parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out"),
+    parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out", "kfold"),
                         help="split: the store's train/val/test (default); leave-one-group-out: each "
-                             "group (scene) is the test set in turn, the probe trained on the others")
+                             "group (scene) is the test set in turn, the probe trained on the others; "
+                             "kfold: repeated stratified group k-fold (--folds x --repeats), pooled")
+    parser.add_argument("--folds", type=int, default=None, metavar="K", help="kfold: folds (default 5)")
+    parser.add_argument("--repeats", type=int, default=None, metavar="R",
+                        help="kfold: repetitions, each a new seeded partition (default 5)")
     parser.add_argument("--inner-val-fraction", type=float, default=None, metavar="F",
-                        help="leave-one-group-out: share of the training groups' windows used for "
-                             "early stopping (default 0.15)")
+                        help="leave-one-group-out and kfold: share of the training groups' windows used "
+                             "for early stopping (default 0.15)")
+    parser.add_argument("--bootstrap", type=int, default=None, metavar="B",
+                        help="resamples of the 95%% bootstrap interval of each headline score "
+                             "(default 1000; 0: none)")
     parser.add_argument("--pair-readouts", nargs="+", default=None, metavar="NAME",
                         help="pair tasks: zcat ([z_i||z_j]) zsym ([z_i+z_j||abs(z_i-z_j)]) pre-mp "
                              "(edge encoder before message passing) raw (pooled edge features; "
@@ -55,7 +62,11 @@ def add_arguments(parser):
     parser.add_argument("--no-plots", action="store_true", help="skip the latent projections")
     parser.add_argument("--allow-transfer", action="store_true", default=None,
                         help="probe a store of another dataset than the run's (Ho only)")
-    parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME")
+    parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME (replaces an earlier "
+                        "report there; a folder holding other files needs --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write the report into a folder that holds other files, beside them "
+                             "(nothing that stars did not write is deleted or overwritten)")
     parser.add_argument("--predictions", default=None, metavar="FILE.csv",
                         help="score external per-item predictions instead (see docs/evaluation.md)")
     parser.add_argument("--classes", nargs="+", default=None, help="--predictions: class vocabulary")
@@ -106,8 +117,9 @@ def build_experiment(args):
         exp.ablations = list(args.ablations)
     if args.protocol is not None:
         exp.protocol = args.protocol
-    if args.inner_val_fraction is not None:
-        exp.inner_val_fraction = args.inner_val_fraction
+    for name in ("inner_val_fraction", "folds", "repeats", "bootstrap"):
+        if getattr(args, name) is not None:
+            setattr(exp, name, getattr(args, name))
     if args.pair_readouts is not None:
         exp.pair_readouts = list(args.pair_readouts)
     if args.class_weight:
@@ -125,14 +137,16 @@ def build_experiment(args):
 
 
 def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | None = None,
-             extra_dirs: dict | None = None) -> Path:
+             extra_dirs: dict | None = None, force: bool = False) -> Path:
     """Pretrain what the experiment asks, run it, write the report; returns the report folder."""
     from evaluation.experiment import run_experiment
     from evaluation.report import write_report
+    from stars.outdir import OutDir
     from stars.store import Store
 
     t0 = time.perf_counter()
     out = Path(out)
+    OutDir(out, "evaluate", force=force).check()  # before the long work
     scratch = Path(tempfile.mkdtemp(dir=out.parent if out.parent.exists() else None, prefix=".eval-scratch-"))
     try:
         if exp.pretrain:
@@ -152,16 +166,16 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
         dirs = {"latents": scratch / "latents"}
         dirs.update(extra_dirs or {})
         write_report(res, out, title or exp.name, command, exp.to_dict(), desc,
-                     elapsed=time.perf_counter() - t0, extra_dirs=dirs)
+                     elapsed=time.perf_counter() - t0, extra_dirs=dirs, force=force)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out
 
 
 def run_predictions(args) -> int:
-    from evaluation.predictions import score_predictions
+    from evaluation.methods import REGISTRY
 
-    rows = score_predictions(args.predictions, args.classes, args.macro_classes, args.positive)
+    rows = REGISTRY["predictions"].score(args.predictions, args.classes, args.macro_classes, args.positive)
     lines = ["| method | task | metric | value | n |", "|---|---|---|---|---|"]
     lines += [f"| {r['method']} | {r['task']} | {r['metric']} | {r['value']:.4f} | {r['n']} |" for r in rows]
     table = "\n".join(lines)
@@ -170,21 +184,27 @@ def run_predictions(args) -> int:
         import csv
         import io
 
-        from stars.io import write_text_atomic
+        from stars.outdir import OutDir
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        out = OutDir(Path(args.out), "evaluate-predictions", force=args.force)
+        out.check()
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=["method", "task", "metric", "value", "n"], lineterminator="\n")
         w.writeheader()
         for r in rows:
             w.writerow({**r, "value": repr(r["value"])})
-        for name, text in (("predictions_scores.csv", buf.getvalue()),
-                           ("predictions_scores.json", json.dumps(rows, indent=1)),
-                           ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
-                                                     f"```\n{_command_line(args)}\n```\n")):
-            write_text_atomic(out / name, text)
-        print(f"wrote {out}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
+        staged = out.staging()
+        try:
+            for name, text in (("predictions_scores.csv", buf.getvalue()),
+                               ("predictions_scores.json", json.dumps(rows, indent=1)),
+                               ("predictions_report.md", f"# Scores of `{args.predictions}`\n\n{table}\n\n"
+                                                         f"```\n{_command_line(args)}\n```\n")):
+                (staged / name).write_text(text)
+            out.publish(staged)
+        except BaseException:
+            shutil.rmtree(staged, ignore_errors=True)
+            raise
+        print(f"wrote {out.path}/predictions_scores.csv, predictions_scores.json, predictions_report.md")
     return 0
 
 
@@ -194,7 +214,7 @@ def run(args) -> int:
     exp = build_experiment(args)
     if not args.out:
         raise UserError("--out is required (the report folder)")
-    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress)
+    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress, force=args.force)
     print(f"wrote {out}/report.md, results.csv, results.json, plots/"
           + (", latents/" if (out / "latents").exists() else ""))
     return 0

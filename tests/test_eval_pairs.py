@@ -7,61 +7,18 @@ import numpy as np
 import pytest
 import torch
 
-from evaluation.experiment import logo_folds
 from evaluation.metrics import average_precision
 from evaluation.pairs import pooled_edges, pre_mp, raw_pooled, zcat, zsym
+from evaluation.protocols import logo_folds
 from evaluation.tasks import LabelTable, parse_task, task_items
+from evaluation.testing import PAIR_VOCAB, pair_info, pair_scenarios
 from stars.cli import main
 from stars.errors import UserError
 from stars.graph import edge_features
-from stars.record import DatasetInfo, Scenario
+from stars.record import Scenario
 from stars.store import Store, write_store
 
 torch.set_num_threads(1)
-
-VOCAB = ("no", "yes")
-
-
-def pair_info(name="pairs", steps=8):
-    return DatasetInfo(name=name, pair_label_vocabs={"same_group": VOCAB},
-                       node_label_vocabs={"observed": ("a", "b")}, rate=2.5, window_steps=steps)
-
-
-def pair_scenarios(num, steps=8, groups=3, seed=0):
-    """Windows of 4-6 people; some walk in twos (same velocity, side by side): label ``yes``.
-
-    Pairs with the robot (node 0) and a few random pairs are unlabelled (-1) in both directions;
-    in some windows only the direction i > j is labelled (the label is symmetric).
-    """
-    out = []
-    for w in range(num):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, w]))
-        n = int(rng.integers(4, 7))
-        t = np.arange(steps)[None, :, None] * 0.4
-        member = rng.integers(0, 3, n)  # social group id per person
-        member[0] = -1
-        vel = rng.normal(0, 0.8, (3, 2))[np.maximum(member, 0)]
-        start = rng.uniform(-4, 4, (n, 2))
-        start[member >= 0] = rng.uniform(-4, 4, (3, 2))[member[member >= 0]] + rng.normal(0, 0.4, (int((member >= 0).sum()), 2))
-        xy = start[:, None] + vel[:, None] * t + rng.normal(0, 0.02, (n, steps, 2))
-        tracks = np.concatenate([xy, np.arctan2(vel[:, 1], vel[:, 0])[:, None, None].repeat(steps, 1)], -1)
-        valid = rng.random((n, steps)) > 0.15
-        valid[:, 0] = True
-        lab = (member[:, None] == member[None, :]).astype(np.int64)
-        lab[0, :] = lab[:, 0] = -1
-        np.fill_diagonal(lab, -1)
-        drop = np.triu(rng.random((n, n)) < 0.15, 1)
-        lab[drop | drop.T] = -1
-        if w % 4 == 1:  # only the lower triangle given
-            lab[np.triu_indices(n, 1)] = -1
-        tau = np.ones(n, np.int64)
-        tau[0] = 0
-        obs = rng.integers(0, 2, n)
-        obs[0] = -1
-        out.append(Scenario(tau=tau, tracks=tracks, valid=valid, pair_labels={"same_group": lab},
-                            node_labels={"observed": obs}, group=f"scene{w % groups}", rate=2.5))
-    return out
-
 
 def expected_pairs(scenarios):
     """Brute force: every labelled unordered pair once, from either direction."""
@@ -89,7 +46,7 @@ def test_items_are_the_labelled_unordered_pairs_once(pair_store):
         task = parse_task("same_group", s.info)
         items = task_items(LabelTable.from_store(s), task, check_splits=False)
         groups = s.groups
-    assert task.level == "pair" and task.headline == "ap" and task.classes == VOCAB
+    assert task.level == "pair" and task.headline == "ap" and task.classes == PAIR_VOCAB
     got = list(zip(items.window.tolist(), items.node.tolist(), items.node2.tolist(), items.y.tolist(),
                    strict=True))
     assert len(got) == len(set(got))  # once each
@@ -235,7 +192,7 @@ def progress_bars(monkeypatch):
 
     bars = []
 
-    class Counting(ex._Progress):
+    class Counting(ex.Progress):
         def __init__(self, total, enabled):
             super().__init__(total, enabled)
             self.total, self.steps = total, 0
@@ -245,7 +202,7 @@ def progress_bars(monkeypatch):
             super().step(what)
             self.steps += 1
 
-    monkeypatch.setattr(ex, "_Progress", Counting)
+    monkeypatch.setattr(ex, "Progress", Counting)
     return bars
 
 
@@ -322,7 +279,7 @@ def _node_items(groups, windows, y):
 
 
 def test_leave_one_group_out_refuses_folds_too_small_to_score():
-    from evaluation.experiment import LOGO_MAX_GROUPS, LOGO_MIN_MEDIAN_TEST
+    from evaluation.protocols import LOGO_MAX_GROUPS, LOGO_MIN_MEDIAN_TEST
 
     # one group per window, 1-6 items each (a generated store): the median fold is below the floor
     scen = pair_scenarios(30, groups=30)
@@ -366,7 +323,7 @@ def test_leave_one_group_out_skip_reasons_are_the_real_ones():
 
 def _fake_logo_results(folds_y, folds_pred, folds_score=None, task=None):
     """Results with one method scored fold by fold on hand-made predictions ``[1, 1, n]``."""
-    from evaluation.experiment import Results, TaskData
+    from evaluation.results import Results, TaskData
     from evaluation.tasks import Items, Task
 
     task = task or Task("g", "graph", ("no", "yes"))
@@ -396,12 +353,12 @@ def test_pooled_scores_the_concatenated_out_of_fold_predictions():
 
     from evaluation.tasks import Task
 
-    res = _fake_logo_results([[1], [0, 1]], [[1], [0, 0]])
+    res = _fake_logo_results([[1, 0], [0, 1]], [[1, 0], [0, 0]])
 
     def val(method, fold, metric="f1"):
         return [r["value"] for r in res.rows if r["method"] == method and r.get("fold") == fold
                 and r["metric"] == metric]
-    # by hand: fold F1 1 and 0, mean 0.5; pooled y = 1 0 1, pred = 1 0 0: tp 1, fn 1 -> 2/3
+    # by hand: fold F1 1 and 0, mean 0.5; pooled y = 1 0 0 1, pred = 1 0 0 0: tp 1, fn 1 -> 2/3
     assert val("M", "grp0") == [1.0] and val("M", "grp1") == [0.0]
     assert val("M", "mean") == [0.5] and val("M", "pooled") == [pytest.approx(2 / 3)]
     assert val("partial", "pooled") == [] and val("partial", "mean") == [0.0]
@@ -432,7 +389,7 @@ def test_report_under_leave_one_group_out_says_what_it_did():
     assert "| Held-out group | M |" in md
     assert f"| grp{k - 1} | 0.667 |" in md and "| **mean** | 0.667 |" in md and "| **pooled** | 0.667 |" in md
     # few groups: methods are the rows, with mean and pooled columns
-    res = _fake_logo_results([[1], [0, 1]], [[1], [0, 0]])
+    res = _fake_logo_results([[1, 0], [0, 1]], [[1, 0], [0, 0]])
     md = render_markdown(res, summarise(res), "t", "cmd", {}, "store", None)
     assert "| Method | grp0 | grp1 | mean | pooled |" in md and "| M | 1.000 | 0.000 | 0.500 | 0.667 |" in md
     assert "early stopping on the validation split" in md  # no protocol recorded: the store's split
