@@ -14,6 +14,8 @@ import argparse
 import importlib
 import sys
 
+from stars.errors import Terminated
+
 # verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
     "quickstart": ("stars.commands.quickstart", "generate, pretrain and evaluate end to end on a small budget"),
@@ -43,10 +45,6 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     for verb, (_, help_text) in VERBS.items():
         subparsers[verb] = sub.add_parser(verb, help=help_text, description=help_text)
     return parser, subparsers
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that every ``finally`` and atomic writer cleans up."""
 
 
 def _sigterm_as_exception():

@@ -12,3 +12,7 @@ class UserError(Exception):
 
 class RecordError(UserError, ValueError):
     """A scenario record (or the data it was built from) is inconsistent."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` and atomic writer cleans up."""

@@ -413,16 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     """Print the facts table of the recordings under a folder."""
     p = argparse.ArgumentParser(prog="python -m stars.datasets.eth_ucy",
                                 description="frame steps, people per frame and walking pace of ETH/UCY recordings")
-    p.add_argument("dir", type=Path, nargs="?", default=None,
-                   help="folder of the recordings (default: the shared data's real/)")
+    p.add_argument("dir", type=Path, help="folder of the recordings (e.g. the shared data's real/)")
     a = p.parse_args(argv)
     try:
-        root = a.dir
-        if root is None:  # a command line: the data location is resolved here
-            from stars.commands.datadir import resolve
-
-            root = resolve(None)
-        print(format_summary(summary(root)))
+        print(format_summary(summary(a.dir)))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

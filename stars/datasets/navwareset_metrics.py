@@ -129,16 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m stars.datasets.navwareset_metrics",
                                 description="compare a NavWareSet store's robot metrics with the published table")
     p.add_argument("store", type=Path)
-    p.add_argument("--published", type=Path, default=None,
-                   help="NavWareSet_Quantitative_Analysis_Results.csv (default: the shared data copy)")
+    p.add_argument("--published", type=Path, required=True,
+                   help="NavWareSet_Quantitative_Analysis_Results.csv (in the NavWareSet folder)")
     a = p.parse_args(argv)
     from stars.store import Store
 
     try:
-        if a.published is None:  # a command line: the data location is resolved here
-            from stars.commands.datadir import resolve
-
-            a.published = resolve(None, "navwareset") / "NavWareSet_Quantitative_Analysis_Results.csv"
         with Store(a.store) as st:
             table = format_table(compare([st[i] for i in range(len(st))], a.published))
     except UserError as e:

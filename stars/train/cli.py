@@ -146,7 +146,7 @@ def run(args) -> int:
         pretrain(args.data, args.config, out, seed=args.seed or 0, epochs=args.epochs,
                  progress=not args.no_progress, overrides=overrides, resume=args.resume, device=args.device)
     except KeyboardInterrupt as e:
-        from stars.cli import Terminated
+        from stars.errors import Terminated
 
         if main_rank:
             print(_interrupted(out, isinstance(e, Terminated)), file=sys.stderr)
@@ -175,7 +175,7 @@ def _run_seeds(args, out: Path, seeds, overrides, main_rank: bool) -> int:
                                  progress=not args.no_progress, overrides=overrides, resume=args.resume,
                                  device=args.device, on_run=on_run)
     except KeyboardInterrupt as e:
-        from stars.cli import Terminated
+        from stars.errors import Terminated
 
         if main_rank:
             print(_interrupted_seeds(out, current, isinstance(e, Terminated)), file=sys.stderr)
