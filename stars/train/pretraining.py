@@ -13,8 +13,12 @@ from pathlib import Path
 from stars.config import StarsConfig, check_values, get_config
 from stars.errors import UserError
 from stars.io import write_text_atomic
+from stars.outdir import OutDir
 from stars.train.files import (
+    CHECKPOINTS,
     CONFIG,
+    METRICS,
+    RUN,
     SCALER,
     SEEDS,
     checkpoint_path,
@@ -120,13 +124,15 @@ def _pretrain(data_paths, config, out: Path, seed, epochs, progress, overrides, 
         else:
             if checkpoint_path(out, "last").exists():
                 raise UserError(f"{out}: already holds a run; pass --resume to continue it or choose another --out")
+            if ctx.is_main:  # never write beside (or over) files stars did not write there
+                OutDir(out, "pretrain").check()
             cfg = as_config(config, overrides)
             specs = dataset_specs(stores, cfg)
             scaler = None
         fresh = scaler is None
         train_data, val_data, scaler = training_loaders(stores, cfg, seed, scaler, progress)
         if fresh and ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
+            OutDir(out, "pretrain").claim(CONFIG, RUN, SCALER, METRICS, CHECKPOINTS)
             scaler.save(out / SCALER)
             write_text_atomic(out / CONFIG, cfg.to_json())
             write_run_info(out, seed, data_paths, specs, [s.info for s in stores])

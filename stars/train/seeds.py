@@ -133,7 +133,12 @@ def pretrain_seeds(data_paths, config, out_dir, seeds=None, epochs: int | None =
     seeds, cfg, names, runs = plan(data, config, out, seeds, overrides, resume)
     distributed.barrier()
     if not resume and ctx.is_main:
-        out.mkdir(parents=True, exist_ok=True)
+        from stars.outdir import OutDir
+
+        # never write beside (or over) files stars did not write there
+        own = OutDir(out, "pretrain")
+        own.check()
+        own.claim(SEEDS, *(f.name for _, f, _ in runs))
         write_seed_index(out, seeds, cfg, data, names)
     done = []
     for seed, folder, again in runs:
