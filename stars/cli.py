@@ -5,13 +5,18 @@ is imported only when that verb runs, so ``stars --help`` and ``import stars`` s
 A verb module provides ``add_arguments(parser)`` and ``run(args) -> int``.
 
 User mistakes raise :class:`stars.errors.UserError`; they are printed on one line as
-``stars <verb>: error: ...`` and exit with code 2, without a traceback.
+``stars <verb>: error: ...`` and exit with code 2, without a traceback. So are the operating
+system's refusals (``OSError``: permission, missing folder, a folder where a file belongs,
+disk full, a file that exists), as ``stars <verb>: error: PATH: reason``; the atomic writers
+(:mod:`stars.io`) have already removed their temporary files by then.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
 
 # verb -> (module, one-line help)
@@ -43,6 +48,46 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     for verb, (_, help_text) in VERBS.items():
         subparsers[verb] = sub.add_parser(verb, help=help_text, description=help_text)
     return parser, subparsers
+
+
+_H5_NAME = re.compile(r"(?:file ?name|name) = '([^']+)'")
+_H5_ERRNO = re.compile(r"errno = (\d+)")
+
+
+def hdf5_os_error(e: RuntimeError) -> OSError | None:
+    """The ``OSError`` inside an h5py ``RuntimeError`` from a failed file write (h5py reports
+    some write failures, e.g. at close, as ``RuntimeError``), or ``None`` for anything else."""
+    text = str(e)
+    m, n = _H5_ERRNO.search(text), _H5_NAME.search(text)
+    if m is None or n is None or "file write failed" not in text and "unable to open file" not in text:
+        return None
+    code = int(m.group(1))
+    return OSError(code, os.strerror(code), n.group(1))
+
+
+def describe_os_error(e: OSError) -> str:
+    """One line for an ``OSError``: ``PATH: reason`` (a temporary's name is shown as its target's).
+
+    h5py's errors carry the path and the reason only inside a long message (``name = '...'``,
+    ``errno = 13``); both are taken from there.
+    """
+    from stars.io import target_name
+
+    names = [os.fsdecode(n) for n in (e.filename, e.filename2) if n is not None]
+    text = str(e)
+    if not names:
+        m = _H5_NAME.search(text)
+        if m:
+            names = [m.group(1)]
+    reason = None
+    if e.errno and (names or not e.strerror):
+        reason = os.strerror(e.errno)
+        if e.strerror and e.strerror != reason and e.filename is not None:
+            reason = e.strerror  # our own wording ("is a folder; expected a file name")
+    reason = reason or e.strerror or text or type(e).__name__
+    where = " -> ".join(dict.fromkeys(target_name(n) for n in names))
+    line = f"{where}: {reason}" if where else reason
+    return " ".join(line.split())
 
 
 class Terminated(KeyboardInterrupt):
@@ -97,8 +142,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.verb is None:
         parser.print_help()
         return 0
-    import os
-
     world = int(os.environ.get("WORLD_SIZE", "1") or 1)
     # under torchrun every rank meets the same user error: one of them says it
     say = int(os.environ.get("RANK", "0") or 0) == 0
@@ -126,6 +169,17 @@ def main(argv: list[str] | None = None) -> int:
         # `stars info X.h5 | head`: the reader left; say nothing more and exit quietly.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as e:
+        if say:
+            print(f"stars {args.verb}: error: {describe_os_error(e)}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:
+        os_error = hdf5_os_error(e)
+        if os_error is None:
+            raise
+        if say:
+            print(f"stars {args.verb}: error: {describe_os_error(os_error)}", file=sys.stderr)
+        return 2
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -42,14 +42,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from stars.errors import RecordError, UserError
-from stars.io import publish
+from stars.io import atomic_h5, check_write
 from stars.record import DatasetInfo, Scenario
 
 SCHEMA = "stars.store"
@@ -238,7 +237,6 @@ def write_store(
     Returns:
         The path written.
     """
-    h5py = _h5py()
     path = Path(path)
     _check_info(info)
     if splits is None:
@@ -251,133 +249,126 @@ def write_store(
     kn, kg, kp = len(node_names), len(graph_names), len(pair_names)
     dv = info.node_attr_dim
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w", libver="earliest", track_order=False) as h5:
-            cols = {
-                "tau": _Column(h5, "agent/tau", np.int16, (), _ROW_CHUNK["agent"]),
-                "tracks": _Column(h5, "step/tracks", np.float32, (3,), _ROW_CHUNK["step"]),
-                "valid": _Column(h5, "step/valid", bool, (), _ROW_CHUNK["step"]),
-                "walls": _Column(h5, "walls", np.float32, (4,), _ROW_CHUNK["walls"]),
-                "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
-            }
+    with atomic_h5(path, libver="earliest", track_order=False) as h5:
+        cols = {
+            "tau": _Column(h5, "agent/tau", np.int16, (), _ROW_CHUNK["agent"]),
+            "tracks": _Column(h5, "step/tracks", np.float32, (3,), _ROW_CHUNK["step"]),
+            "valid": _Column(h5, "step/valid", bool, (), _ROW_CHUNK["step"]),
+            "walls": _Column(h5, "walls", np.float32, (4,), _ROW_CHUNK["walls"]),
+            "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
+        }
+        if dv:
+            # about 1 MB per chunk: a random read decompresses one chunk, not 4096 x d_v floats
+            cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,),
+                                    max(16, min(_ROW_CHUNK["agent"], (1 << 20) // (4 * dv))))
+        if kn:
+            cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
+        if kp:
+            cols["pair"] = _Column(h5, "pair/labels", np.int16, (kp,), _ROW_CHUNK["pair"])
+        n_agents, n_steps, n_walls, n_meta = [], [], [], []
+        rates, t0s, group_idx, group_names, group_code = [], [], [], [], {}
+        graph_lab, has_node, has_graph, has_pair = [], [], [], []
+
+        it = scenarios
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
+        w = -1
+        for w, sc in enumerate(it):
+            if validate:
+                sc.validate(info, where=f"window {w}")
+            n, t = sc.num_agents, sc.num_steps
+            cols["tau"].add(sc.tau.astype(np.int16))
+            cols["tracks"].add(sc.tracks.reshape(n * t, 3))
+            cols["valid"].add(sc.valid.reshape(n * t))
+            cols["walls"].add(sc.walls.reshape(-1, 4))
+            meta = json.dumps(sc.meta, sort_keys=True, separators=(",", ":")).encode()
+            cols["meta"].add(np.frombuffer(meta, np.uint8))
             if dv:
-                # about 1 MB per chunk: a random read decompresses one chunk, not 4096 x d_v floats
-                cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,),
-                                        max(16, min(_ROW_CHUNK["agent"], (1 << 20) // (4 * dv))))
+                cols["attrs"].add(sc.node_attrs.reshape(n, dv))
             if kn:
-                cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
+                lab = np.full((n, kn), -1, np.int16)
+                for k, name in enumerate(node_names):
+                    if name in sc.node_labels:
+                        lab[:, k] = sc.node_labels[name]
+                cols["node"].add(lab)
+                has_node.append([name in sc.node_labels for name in node_names])
             if kp:
-                cols["pair"] = _Column(h5, "pair/labels", np.int16, (kp,), _ROW_CHUNK["pair"])
-            n_agents, n_steps, n_walls, n_meta = [], [], [], []
-            rates, t0s, group_idx, group_names, group_code = [], [], [], [], {}
-            graph_lab, has_node, has_graph, has_pair = [], [], [], []
-
-            it = scenarios
-            if progress:
-                from tqdm import tqdm
-
-                it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
-            w = -1
-            for w, sc in enumerate(it):
-                if validate:
-                    sc.validate(info, where=f"window {w}")
-                n, t = sc.num_agents, sc.num_steps
-                cols["tau"].add(sc.tau.astype(np.int16))
-                cols["tracks"].add(sc.tracks.reshape(n * t, 3))
-                cols["valid"].add(sc.valid.reshape(n * t))
-                cols["walls"].add(sc.walls.reshape(-1, 4))
-                meta = json.dumps(sc.meta, sort_keys=True, separators=(",", ":")).encode()
-                cols["meta"].add(np.frombuffer(meta, np.uint8))
-                if dv:
-                    cols["attrs"].add(sc.node_attrs.reshape(n, dv))
-                if kn:
-                    lab = np.full((n, kn), -1, np.int16)
-                    for k, name in enumerate(node_names):
-                        if name in sc.node_labels:
-                            lab[:, k] = sc.node_labels[name]
-                    cols["node"].add(lab)
-                    has_node.append([name in sc.node_labels for name in node_names])
-                if kp:
-                    lab = np.full((n * n, kp), -1, np.int16)
-                    for k, name in enumerate(pair_names):
-                        if name in sc.pair_labels:
-                            lab[:, k] = sc.pair_labels[name].reshape(n * n)
-                    cols["pair"].add(lab)
-                    has_pair.append([name in sc.pair_labels for name in pair_names])
-                if kg:
-                    graph_lab.append([sc.graph_labels.get(name, -1) for name in graph_names])
-                    has_graph.append([name in sc.graph_labels for name in graph_names])
-                extra = set(sc.node_labels) - set(node_names) or set(sc.graph_labels) - set(graph_names) \
-                    or set(sc.pair_labels) - set(pair_names)
-                if extra:  # only reachable with validate=False
-                    raise RecordError(f"window {w}: labels {sorted(extra)} are not in the dataset's vocabularies")
-                n_agents.append(n)
-                n_steps.append(t)
-                n_walls.append(len(sc.walls))
-                n_meta.append(len(meta))
-                rates.append(sc.rate)
-                t0s.append(sc.t0)
-                if sc.group not in group_code:
-                    group_code[sc.group] = len(group_names)
-                    group_names.append(sc.group)
-                group_idx.append(group_code[sc.group])
-                if (w + 1) % FLUSH_WINDOWS == 0:
-                    for c in cols.values():
-                        c.flush()
-            for c in cols.values():
-                c.flush()
-            num = w + 1
-            if num == 0:
-                raise UserError(f"{path}: no windows to write")
-
-            groups_per_window = [group_names[g] for g in group_idx]
-            if splits is None:
-                split_codes = _split_codes(assign_splits(groups_per_window, split_fractions, seed, split_method),
-                                           num, str(path))
-            elif callable(splits):
-                split_codes = _split_codes(splits(groups_per_window), num, str(path))
-            else:
-                split_codes = _split_codes(splits, num, str(path))
-
-            na = np.asarray(n_agents, np.int64)
-            nt = np.asarray(n_steps, np.int64)
-
-            def offsets(sizes):
-                return np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
-
-            _fixed(h5, "window/agent_offset", offsets(na))
-            _fixed(h5, "window/step_offset", offsets(na * nt))
-            if kp:
-                _fixed(h5, "window/pair_offset", offsets(na * na))
-            _fixed(h5, "window/wall_offset", offsets(n_walls))
-            _fixed(h5, "window/meta_offset", offsets(n_meta))
-            _fixed(h5, "window/num_agents", na.astype(np.int32))
-            _fixed(h5, "window/num_steps", nt.astype(np.int32))
-            _fixed(h5, "window/rate", np.asarray(rates, np.float64))
-            _fixed(h5, "window/t0", np.asarray(t0s, np.float64))
-            _fixed(h5, "window/group", np.asarray(group_idx, np.int32))
-            _fixed(h5, "window/split", split_codes)
-            if kn:
-                _fixed(h5, "window/has_node_labels", np.asarray(has_node, bool).reshape(num, kn))
+                lab = np.full((n * n, kp), -1, np.int16)
+                for k, name in enumerate(pair_names):
+                    if name in sc.pair_labels:
+                        lab[:, k] = sc.pair_labels[name].reshape(n * n)
+                cols["pair"].add(lab)
+                has_pair.append([name in sc.pair_labels for name in pair_names])
             if kg:
-                _fixed(h5, "window/graph_labels", np.asarray(graph_lab, np.int16).reshape(num, kg))
-                _fixed(h5, "window/has_graph_labels", np.asarray(has_graph, bool).reshape(num, kg))
-            if kp:
-                _fixed(h5, "window/has_pair_labels", np.asarray(has_pair, bool).reshape(num, kp))
-            groups_json = json.dumps(group_names, separators=(",", ":")).encode()
-            _fixed(h5, "groups", np.frombuffer(groups_json, np.uint8))
-            h5.attrs["schema"] = SCHEMA
-            h5.attrs["schema_version"] = SCHEMA_VERSION
-            h5.attrs["info"] = info.to_json()
-            h5.attrs["num_windows"] = num
-            h5.attrs["split_rule"] = rule
-        publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+                graph_lab.append([sc.graph_labels.get(name, -1) for name in graph_names])
+                has_graph.append([name in sc.graph_labels for name in graph_names])
+            extra = set(sc.node_labels) - set(node_names) or set(sc.graph_labels) - set(graph_names) \
+                or set(sc.pair_labels) - set(pair_names)
+            if extra:  # only reachable with validate=False
+                raise RecordError(f"window {w}: labels {sorted(extra)} are not in the dataset's vocabularies")
+            n_agents.append(n)
+            n_steps.append(t)
+            n_walls.append(len(sc.walls))
+            n_meta.append(len(meta))
+            rates.append(sc.rate)
+            t0s.append(sc.t0)
+            if sc.group not in group_code:
+                group_code[sc.group] = len(group_names)
+                group_names.append(sc.group)
+            group_idx.append(group_code[sc.group])
+            if (w + 1) % FLUSH_WINDOWS == 0:
+                for c in cols.values():
+                    c.flush()
+                check_write(h5)
+        for c in cols.values():
+            c.flush()
+        num = w + 1
+        if num == 0:
+            raise UserError(f"{path}: no windows to write")
+
+        groups_per_window = [group_names[g] for g in group_idx]
+        if splits is None:
+            split_codes = _split_codes(assign_splits(groups_per_window, split_fractions, seed, split_method),
+                                       num, str(path))
+        elif callable(splits):
+            split_codes = _split_codes(splits(groups_per_window), num, str(path))
+        else:
+            split_codes = _split_codes(splits, num, str(path))
+
+        na = np.asarray(n_agents, np.int64)
+        nt = np.asarray(n_steps, np.int64)
+
+        def offsets(sizes):
+            return np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
+
+        _fixed(h5, "window/agent_offset", offsets(na))
+        _fixed(h5, "window/step_offset", offsets(na * nt))
+        if kp:
+            _fixed(h5, "window/pair_offset", offsets(na * na))
+        _fixed(h5, "window/wall_offset", offsets(n_walls))
+        _fixed(h5, "window/meta_offset", offsets(n_meta))
+        _fixed(h5, "window/num_agents", na.astype(np.int32))
+        _fixed(h5, "window/num_steps", nt.astype(np.int32))
+        _fixed(h5, "window/rate", np.asarray(rates, np.float64))
+        _fixed(h5, "window/t0", np.asarray(t0s, np.float64))
+        _fixed(h5, "window/group", np.asarray(group_idx, np.int32))
+        _fixed(h5, "window/split", split_codes)
+        if kn:
+            _fixed(h5, "window/has_node_labels", np.asarray(has_node, bool).reshape(num, kn))
+        if kg:
+            _fixed(h5, "window/graph_labels", np.asarray(graph_lab, np.int16).reshape(num, kg))
+            _fixed(h5, "window/has_graph_labels", np.asarray(has_graph, bool).reshape(num, kg))
+        if kp:
+            _fixed(h5, "window/has_pair_labels", np.asarray(has_pair, bool).reshape(num, kp))
+        groups_json = json.dumps(group_names, separators=(",", ":")).encode()
+        _fixed(h5, "groups", np.frombuffer(groups_json, np.uint8))
+        h5.attrs["schema"] = SCHEMA
+        h5.attrs["schema_version"] = SCHEMA_VERSION
+        h5.attrs["info"] = info.to_json()
+        h5.attrs["num_windows"] = num
+        h5.attrs["split_rule"] = rule
     return path
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -11,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from stars.errors import UserError
+from stars.io import make_temp_file, publish
 from stars.viewer import require_rerun, style
 
 APP_ID = "stars"
@@ -44,19 +47,43 @@ def open_recording(path: str | os.PathLike, name: str, with_latents: bool = Fals
     path = Path(path)
     if not path.parent.exists():
         raise UserError(f"{path}: folder {path.parent} does not exist")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = Path(make_temp_file(path))  # OSError naming path if it cannot be written there
     rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
     try:
-        rec.save(tmp, default_blueprint=blueprint(with_latents))
+        try:
+            rec.save(tmp, default_blueprint=blueprint(with_latents))
+        except RuntimeError as e:  # rerun's sink failed: say why as the OS would
+            raise _write_error(e, tmp, path) from None
         rec.send_recording_name(name)
         yield rec
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, path)
+        try:
+            rec.flush()
+            rec.disconnect()
+        except RuntimeError as e:
+            raise _write_error(e, tmp, path) from None
+        publish(tmp, path)
     except BaseException:
         rec.disconnect()
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _write_error(e: RuntimeError, tmp: Path, path: Path) -> OSError:
+    """rerun reports a failed file write as a ``RuntimeError`` ("os error 27" in the message,
+    or only "File-writer thread shut down prematurely"): the ``OSError`` it stands for."""
+    m = re.search(r"os error (\d+)", str(e))
+    if m is None:
+        try:  # one more byte at the end meets the same refusal (disk full, file size limit)
+            fd = os.open(tmp, os.O_WRONLY)
+            try:
+                os.pwrite(fd, b"\0", os.fstat(fd).st_size)
+            finally:
+                os.close(fd)
+        except OSError as probe:
+            return OSError(probe.errno, probe.strerror, str(path))
+        return OSError(errno.EIO, f"the recording could not be written ({e})", str(path))
+    code = int(m.group(1))
+    return OSError(code, os.strerror(code), str(path))
 
 
 def rerun_executable() -> str:
