@@ -524,13 +524,33 @@ def check_rate(rate, where: str) -> float:
 def load_family(path: str | Path) -> Family:
     """Read and validate one family file; errors name the file and key."""
     path = Path(path)
+    return parse_family(read_toml(path), str(path), default_name=path.stem)
+
+
+def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict; every way it can fail is one :class:`UserError` naming the file."""
+    path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise UserError(f"{path}: no such scenario file") from None
+    except IsADirectoryError:
+        raise UserError(f"{path}: is a folder, not a scenario file") from None
+    except OSError as e:
+        raise UserError(f"{path}: cannot read ({e.strerror or e})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[: e.start].count(b"\n") + 1
+        raise UserError(f"{path}: not UTF-8 text (byte 0x{raw[e.start]:02x} on line {line}); "
+                        "TOML files are UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise UserError(f"{path}: not valid TOML ({e})") from None
-    return parse_family(data, str(path), default_name=path.stem)
+    except RecursionError:
+        # tomllib parses nested arrays and inline tables recursively
+        raise UserError(f"{path}: not valid TOML (arrays or tables nested too deeply)") from None
 
 
 def load_catalogue(paths=None) -> dict[str, Family]:
@@ -598,8 +618,13 @@ def select(catalogue: dict[str, Family], names: str | list[str] | None) -> list[
     """Pick families by name (comma-separated string or list); ``None`` = all, in catalogue order."""
     if names is None or names == "" or names == "all":
         return list(catalogue.values())
+    given = names
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",") if n.strip()]
+    else:
+        names = [str(n).strip() for n in names if str(n).strip()]
+    if not names:
+        raise UserError(f"--scenarios: no family named in {given!r}; known: {', '.join(catalogue)}")
     missing = [n for n in names if n not in catalogue]
     if missing:
         raise UserError(f"--scenarios: unknown family {missing[0]!r}; known: {', '.join(catalogue)}")

@@ -32,6 +32,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "tune": ("evaluation.tune", "hyper-parameter search (Optuna, optional extra)"),
     "view": ("stars.viewer.cli", "write a rerun recording of a scene (viz extra)"),
     "scenarios": ("scenarios.cli", "list the scenario catalogue"),
+    "clean": ("stars.commands.clean", "remove temporary files that killed runs left behind"),
 }
 
 

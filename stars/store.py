@@ -50,6 +50,7 @@ import numpy as np
 from stars.errors import RecordError, UserError
 from stars.io import atomic_h5, check_write
 from stars.record import DatasetInfo, Scenario
+from stars.store_check import check_dataset
 
 SCHEMA = "stars.store"
 SCHEMA_VERSION = 1
@@ -86,6 +87,13 @@ def _check_fractions(fractions) -> np.ndarray:
     return f / f.sum()
 
 
+def check_seed(seed, what: str = "seed") -> int:
+    """A seed is a whole number >= 0 (numpy refuses negative ones); a :class:`UserError` otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise UserError(f"{what}: expected a whole number >= 0, got {seed!r}")
+    return int(seed)
+
+
 def assign_splits(groups: Sequence[str], fractions=(0.8, 0.1, 0.1), seed: int = 0,
                   method: str = "exact") -> np.ndarray:
     """Split of every window, by its group, so that no group is in two splits.
@@ -104,6 +112,7 @@ def assign_splits(groups: Sequence[str], fractions=(0.8, 0.1, 0.1), seed: int = 
         ``[W]`` array of ``"train"`` / ``"val"`` / ``"test"``.
     """
     f = _check_fractions(fractions)
+    seed = check_seed(seed, "split seed")
     groups = np.asarray([str(g) for g in groups], dtype=object)
     names = sorted(set(groups.tolist()))
     if method == "exact":
@@ -205,7 +214,7 @@ def _rule_json(method: str, fractions, seed: int) -> str:
     if method == "given":
         return json.dumps({"method": "given"}, sort_keys=True)
     return json.dumps({"method": method, "fractions": [float(x) for x in _check_fractions(fractions)],
-                       "seed": int(seed)}, sort_keys=True)
+                       "seed": check_seed(seed, "split seed")}, sort_keys=True)
 
 
 def write_store(
@@ -374,6 +383,26 @@ def write_store(
 
 # --------------------------------------------------------------------------- reading
 
+CACHE_CHUNKS = 4
+"""Chunks of each ragged array a reader keeps decompressed (a window spans one or two)."""
+CACHE_SLOTS = 401
+"""Hash slots of each dataset's chunk cache (a prime, about 100 per cached chunk)."""
+
+
+def chunk_cache_bytes(ds) -> int:
+    """Bytes of :data:`CACHE_CHUNKS` chunks of dataset ``ds`` (uncompressed)."""
+    return CACHE_CHUNKS * int(np.prod(ds.chunks)) * ds.dtype.itemsize
+
+
+def _attr_text(value) -> str:
+    """An HDF5 string attribute as ``str`` (h5py gives ``str``, ``bytes`` or a numpy scalar)."""
+    if isinstance(value, bytes | np.bytes_):
+        return bytes(value).decode()
+    if isinstance(value, str):
+        return value
+    raise TypeError(f"expected a string, got {type(value).__name__}")
+
+
 class Store:
     """Read access to one store: ``len(store)``, ``store[i] -> Scenario``, splits, counts.
 
@@ -404,9 +433,8 @@ class Store:
         if not self.path.exists():
             raise UserError(f"{self.path}: file not found")
         try:
-            # a chunk cache larger than any one chunk (node attributes: 4096 x 592 floats = 9.7 MB),
-            # or every read of a window decompresses its chunks again
-            self._h5 = h5py.File(self.path, "r", rdcc_nbytes=64 << 20, rdcc_nslots=40009)
+            # window reads get a chunk cache sized to their dataset's chunks (see _dataset)
+            self._h5 = h5py.File(self.path, "r")
         except OSError as e:
             msg = str(e)
             why = "truncated file" if "truncated" in msg else "not a readable HDF5 file"
@@ -415,12 +443,32 @@ class Store:
         self._ds = {}
         return self._h5
 
-    def _rows(self, name: str, a: int, b: int) -> np.ndarray:
-        """Rows ``[a, b)`` of dataset ``name`` (low-level read: a fraction of h5py's slicing cost)."""
-        h5 = self._file()
+    def _dataset(self, name: str):
+        """Dataset ``name`` opened with a chunk cache of :data:`CACHE_CHUNKS` of its own chunks.
+
+        A window's rows are a slice of each ragged array, and consecutive windows share the
+        chunk at their boundary: a cache smaller than one chunk (HDF5's default is 1 MB; node
+        attribute chunks of older stores are 9.7 MB) decompresses that chunk again for every
+        window. Sizing per dataset keeps an open store's cache to a few chunks per array
+        rather than a fixed amount whatever the chunks.
+        """
         ds = self._ds.get(name)
         if ds is None:
-            ds = self._ds[name] = h5[name]
+            h5py = _h5py()
+            h5 = self._file()
+            ds = h5[name]
+            if ds.chunks is not None:
+                nbytes = chunk_cache_bytes(ds)
+                ds.id.close()  # HDF5 keeps the access properties of a dataset already open
+                dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+                dapl.set_chunk_cache(CACHE_SLOTS, nbytes, 0.75)
+                ds = h5py.Dataset(h5py.h5d.open(h5.id, name.encode(), dapl=dapl))
+            self._ds[name] = ds
+        return ds
+
+    def _rows(self, name: str, a: int, b: int) -> np.ndarray:
+        """Rows ``[a, b)`` of dataset ``name`` (low-level read: a fraction of h5py's slicing cost)."""
+        ds = self._dataset(name)
         a, b = int(a), int(b)
         tail = ds.shape[1:]
         out = np.empty((b - a, *tail), ds.dtype)
@@ -453,89 +501,155 @@ class Store:
         raise UserError(f"{self.path}: corrupt store: {problem}")
 
     def _load_index(self, h5):
+        """Read the per-window index and check the layout: schema, dtypes and shapes of every
+        dataset, offsets against the window sizes, and the values held in memory anyway
+        (rates, start times, graph labels, groups, splits). The ragged values are checked by
+        :meth:`validate`."""
+        fail = self._fail
         schema = h5.attrs.get("schema")
         if isinstance(schema, bytes):
-            schema = schema.decode()
+            schema = schema.decode(errors="replace")
         if schema != SCHEMA:
             raise UserError(f"{self.path}: not a STARS store (schema {schema!r}, expected {SCHEMA!r})")
         version = h5.attrs.get("schema_version")
-        if version is None or int(version) != SCHEMA_VERSION:
+        try:
+            version_ok = version is not None and int(version) == SCHEMA_VERSION
+        except (TypeError, ValueError):
+            version_ok = False
+        if not version_ok:
             raise UserError(f"{self.path}: store schema version {version}, this build reads version {SCHEMA_VERSION}")
         try:
-            self.info = DatasetInfo.from_json(h5.attrs["info"])
-        except (KeyError, ValueError, TypeError) as e:
-            self._fail(f"dataset info attribute unreadable ({e})")
-        self.split_rule = json.loads(h5.attrs.get("split_rule", '{"method": "given"}'))
+            self.info = DatasetInfo.from_json(_attr_text(h5.attrs["info"]))
+        except (KeyError, ValueError, TypeError, AttributeError, RecordError) as e:
+            fail(f"dataset info attribute unreadable ({type(e).__name__}: {e})")
+        try:
+            self.split_rule = json.loads(_attr_text(h5.attrs.get("split_rule", '{"method": "given"}')))
+        except (ValueError, TypeError) as e:
+            fail(f"split_rule attribute unreadable ({e})")
+        if not isinstance(self.split_rule, dict) or not isinstance(self.split_rule.get("method"), str):
+            fail(f"split_rule attribute is not a split rule: {self.split_rule!r}")
         self._node_names, self._graph_names, self._pair_names = _label_names(self.info)
-        w = int(h5.attrs["num_windows"])
+        try:
+            w = int(h5.attrs["num_windows"])
+        except (KeyError, TypeError, ValueError):
+            fail("num_windows attribute missing or not a number")
+        if w < 1:
+            fail(f"num_windows is {w}; a store holds at least one window")
+        if "window" not in h5:
+            fail("window is missing")
         win = h5["window"]
-        arr = {k: win[k][()] for k in win}
-        for k, a in arr.items():
-            want = w + 1 if k.endswith("_offset") else w
-            if a.shape[0] != want:
-                self._fail(f"window/{k} has {a.shape[0]} rows, expected {want} for {w} windows")
+        kn, kg, kp = len(self._node_names), len(self._graph_names), len(self._pair_names)
+        spec = {k: ("iu", (), w + 1) for k in ("agent_offset", "step_offset", "wall_offset", "meta_offset")}
+        spec.update({"num_agents": ("iu", (), w), "num_steps": ("iu", (), w), "rate": ("fiu", (), w),
+                     "t0": ("fiu", (), w), "group": ("iu", (), w), "split": ("iu", (), w)})
+        if kn:
+            spec["has_node_labels"] = ("b", (kn,), w)
+        if kg:
+            spec["graph_labels"] = ("iu", (kg,), w)
+            spec["has_graph_labels"] = ("b", (kg,), w)
+        if kp:
+            spec["pair_offset"] = ("iu", (), w + 1)
+            spec["has_pair_labels"] = ("b", (kp,), w)
+        arr = {}
+        for k, (kinds, tail, n) in spec.items():
+            arr[k] = check_dataset(win, k, kinds, tail, lambda m: fail(f"window/{m}"), rows=n)[()]
         na = arr["num_agents"].astype(np.int64)
         nt = arr["num_steps"].astype(np.int64)
         if (na < 2).any() or (nt < 1).any():
-            self._fail("window/num_agents or num_steps out of range")
+            fail("window/num_agents or num_steps out of range")
 
         def check_offsets(key, sizes, rows, what):
             o = arr[key].astype(np.int64)
             if o[0] != 0 or not np.array_equal(np.diff(o), sizes):
                 bad = int(np.flatnonzero(np.diff(o) != sizes)[0]) if o[0] == 0 else 0
-                self._fail(f"window/{key} disagrees with the window sizes at window {bad}")
+                fail(f"window/{key} disagrees with the window sizes at window {bad}")
             if o[-1] != rows:
-                self._fail(f"window/{key} ends at {o[-1]} but {what} has {rows} rows")
+                fail(f"window/{key} ends at {o[-1]} but {what} has {rows} rows")
             return o
 
-        def rows(name, tail=None):
-            if name not in h5:
-                self._fail(f"{name} is missing")
-            ds = h5[name]
-            if tail is not None and ds.shape[1:] != tail:
-                self._fail(f"{name} has shape {ds.shape}, expected [*, {', '.join(map(str, tail))}]")
-            return ds.shape[0]
+        def rows(name, kinds, tail=()):
+            return check_dataset(h5, name, kinds, tail, fail).shape[0]
 
-        n_agent_rows = rows("agent/tau")
+        def counts(key):
+            d = np.diff(arr[key].astype(np.int64))
+            if (d < 0).any():
+                fail(f"window/{key} decreases at window {int(np.flatnonzero(d < 0)[0])}")
+            return d
+
+        n_agent_rows = rows("agent/tau", "iu")
         self._agent_off = check_offsets("agent_offset", na, n_agent_rows, "agent/tau")
-        self._step_off = check_offsets("step_offset", na * nt, rows("step/tracks", (3,)), "step/tracks")
-        if rows("step/valid") != self._step_off[-1]:
-            self._fail("step/valid and step/tracks have different lengths")
-        self._wall_off = check_offsets("wall_offset", np.diff(arr["wall_offset"].astype(np.int64)),
-                                       rows("walls", (4,)), "walls")
-        self._meta_off = check_offsets("meta_offset", np.diff(arr["meta_offset"].astype(np.int64)),
-                                       rows("meta"), "meta")
+        self._step_off = check_offsets("step_offset", na * nt, rows("step/tracks", "f", (3,)), "step/tracks")
+        if rows("step/valid", "b") != self._step_off[-1]:
+            fail("step/valid and step/tracks have different lengths")
+        self._wall_off = check_offsets("wall_offset", counts("wall_offset"), rows("walls", "f", (4,)), "walls")
+        self._meta_off = check_offsets("meta_offset", counts("meta_offset"), rows("meta", "u"), "meta")
         if self.info.node_attr_dim:
-            if rows("agent/node_attrs", (self.info.node_attr_dim,)) != n_agent_rows:
-                self._fail("agent/node_attrs and agent/tau have different lengths")
-        if self._node_names:
-            if rows("agent/node_labels", (len(self._node_names),)) != n_agent_rows:
-                self._fail("agent/node_labels and agent/tau have different lengths")
-            self._has_node = arr["has_node_labels"].reshape(w, len(self._node_names))
-        if self._pair_names:
-            self._pair_off = check_offsets("pair_offset", na * na, rows("pair/labels", (len(self._pair_names),)),
-                                           "pair/labels")
-            self._has_pair = arr["has_pair_labels"].reshape(w, len(self._pair_names))
-        if self._graph_names:
-            self._graph_labels = arr["graph_labels"].reshape(w, len(self._graph_names)).astype(np.int64)
-            self._has_graph = arr["has_graph_labels"].reshape(w, len(self._graph_names))
+            if rows("agent/node_attrs", "f", (self.info.node_attr_dim,)) != n_agent_rows:
+                fail("agent/node_attrs and agent/tau have different lengths")
+        if kn:
+            if rows("agent/node_labels", "iu", (kn,)) != n_agent_rows:
+                fail("agent/node_labels and agent/tau have different lengths")
+            self._has_node = arr["has_node_labels"]
+        if kp:
+            self._pair_off = check_offsets("pair_offset", na * na, rows("pair/labels", "iu", (kp,)), "pair/labels")
+            self._has_pair = arr["has_pair_labels"]
+        if kg:
+            self._graph_labels = arr["graph_labels"].astype(np.int64)
+            self._has_graph = arr["has_graph_labels"]
+            for k, name in enumerate(self._graph_names):
+                size = len(self.info.graph_label_vocabs[name])
+                lab = self._graph_labels[:, k]
+                bad = np.flatnonzero(self._has_graph[:, k] & ((lab < -1) | (lab >= size)))
+                if bad.size:
+                    fail(f"window/graph_labels: {bad.size} {name!r} labels outside -1..{size - 1} "
+                         f"(first: window {bad[0]}, value {lab[bad[0]]})")
         try:
+            check_dataset(h5, "groups", "u", (), fail)
             self._group_names = json.loads(bytes(h5["groups"][()]).decode())
-        except (KeyError, ValueError, UnicodeDecodeError) as e:
-            self._fail(f"groups unreadable ({e})")
+        except (ValueError, UnicodeDecodeError) as e:
+            fail(f"groups unreadable ({e})")
+        if not isinstance(self._group_names, list) or not all(isinstance(g, str) for g in self._group_names):
+            fail("groups is not a JSON list of names")
         g = arr["group"].astype(np.int64)
-        if g.size and (g.min() < 0 or g.max() >= len(self._group_names)):
-            self._fail("window/group points outside the group table")
-        s = arr["split"]
-        if s.size and s.max() >= len(SPLITS):
-            self._fail("window/split holds a code other than train/val/test")
+        if g.min() < 0 or g.max() >= len(self._group_names):
+            fail("window/group points outside the group table")
+        s = arr["split"].astype(np.int64)
+        if s.min() < 0 or s.max() >= len(SPLITS):
+            fail("window/split holds a code other than train/val/test")
+        rates, t0s = arr["rate"].astype(np.float64), arr["t0"].astype(np.float64)
+        bad = np.flatnonzero(~(np.isfinite(rates) & (rates > 0)))
+        if bad.size:
+            fail(f"window/rate: {bad.size} rates are not positive numbers of Hz (first: window {bad[0]}, {rates[bad[0]]})")
+        bad = np.flatnonzero(~np.isfinite(t0s))
+        if bad.size:
+            fail(f"window/t0: {bad.size} start times are not finite (first: window {bad[0]}, {t0s[bad[0]]})")
         self._group_idx = g
-        self._split_codes = s.astype(np.int64)
+        self._split_codes = s
         self.num_agents = na
         self.num_steps = nt
-        self.rates = arr["rate"].astype(np.float64)
-        self.t0s = arr["t0"].astype(np.float64)
+        self.rates = rates
+        self.t0s = t0s
         self._len = w
+
+    # -- values
+    def check_values(self) -> list:
+        """Every stored value against the dataset info (a full pass over the file, in blocks):
+        a list of :class:`stars.store_check.Problem`, empty when all hold."""
+        from stars.store_check import check_values
+
+        try:
+            return check_values(self)
+        except OSError as e:
+            raise UserError(f"{self.path}: cannot read ({e})") from None
+
+    def validate(self) -> Store:
+        """Refuse a store holding values its dataset info does not allow (a :class:`UserError`
+        naming the file, the dataset and the first bad entry); returns ``self``."""
+        problems = self.check_values()
+        if problems:
+            more = f"; {len(problems) - 1} more kinds (see `stars info {self.path}`)" if len(problems) > 1 else ""
+            raise UserError(f"{self.path}: invalid store: {problems[0]}{more}")
+        return self
 
     # -- whole-store arrays (cheap: held in memory)
     def __len__(self) -> int:
@@ -606,6 +720,8 @@ class Store:
             return self._read(i)
         except OSError as e:
             raise UserError(f"{self.path}: cannot read window {i} ({e})") from None
+        except ValueError as e:  # metadata that is not JSON (UnicodeDecodeError, JSONDecodeError)
+            raise UserError(f"{self.path}: corrupt store: window {i}: meta unreadable ({e})") from None
 
     def _read(self, i: int) -> Scenario:
         rows = self._rows
@@ -653,6 +769,23 @@ def open_store(path: str | os.PathLike) -> Store:
 
 # --------------------------------------------------------------------------- merging
 
+def info_difference(a: DatasetInfo, b: DatasetInfo) -> str:
+    """The first field in which two dataset infos differ, with both values (for messages)."""
+    da, db = json.loads(a.to_json()), json.loads(b.to_json())
+    for key in da:
+        x, y = da[key], db.get(key)
+        if x == y:
+            continue
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y)):
+                if x.get(k) != y.get(k):
+                    def show(d, k=k):
+                        return json.dumps(d[k]) if k in d else "absent"
+                    return f"{key}[{k!r}]: {show(x)} vs {show(y)}"
+        return f"{key}: {json.dumps(x)} vs {json.dumps(y)}"
+    return "dataset info differs"
+
+
 def merge_stores(paths: Sequence[str | os.PathLike], out: str | os.PathLike, resplit: bool | None = None,
                  split_fractions=None, seed: int | None = None, split_method: str | None = None,
                  progress: bool = False) -> Path:
@@ -668,13 +801,19 @@ def merge_stores(paths: Sequence[str | os.PathLike], out: str | os.PathLike, res
     """
     if not paths:
         raise UserError("merge: no input stores given")
-    stores = [Store(p) for p in paths]
+    if seed is not None:
+        check_seed(seed, "split seed")
+    stores: list[Store] = []
     try:
+        for p in paths:
+            stores.append(Store(p))
         info = stores[0].info
         for st in stores[1:]:
             if st.info.to_json() != info.to_json():
-                raise UserError(f"{st.path}: dataset info differs from {stores[0].path} "
-                                f"({st.info.name!r} vs {info.name!r}); only shards of one dataset merge")
+                raise UserError(f"{st.path}: not the dataset of {stores[0].path} "
+                                f"({info_difference(st.info, info)}); only stores of one dataset merge")
+        for st in stores:  # before anything is written: a merge must not launder bad values
+            st.validate()
         rules = [st.split_rule for st in stores]
         asked = resplit or split_fractions is not None or seed is not None or split_method is not None
         kw = {}

@@ -248,8 +248,17 @@ def test_merge_keeps_given_splits_and_refuses_other_dataset(tmp_path):
                         node_label_vocabs=INFO.node_label_vocabs, graph_label_vocabs=INFO.graph_label_vocabs,
                         pair_label_vocabs=INFO.pair_label_vocabs, rate=5.0)
     c = write_store(tmp_path / "c.h5", other, ws[:2])
-    with pytest.raises(UserError, match="dataset info differs"):
+    with pytest.raises(UserError, match=r'c\.h5: not the dataset of .*a\.h5 \(name: "other" vs "unit"\)'):
         merge_stores([a, c], tmp_path / "bad.h5")
+    assert not (tmp_path / "bad.h5").exists()
+    # same name, another vocabulary: the message names the label and both class lists
+    vocab = DatasetInfo(name="unit", node_attr_dim=2, has_attributes={"robot": True},
+                        node_label_vocabs={"cause": ("avoid", "follow", "yield"), "observed": ("a", "c")},
+                        graph_label_vocabs=INFO.graph_label_vocabs, pair_label_vocabs=INFO.pair_label_vocabs,
+                        rate=5.0)
+    d = write_store(tmp_path / "d.h5", vocab, ws[:2])
+    with pytest.raises(UserError, match=r"""node_label_vocabs\['observed'\]: \["a", "c"\] vs \["a", "b"\]"""):
+        merge_stores([a, d], tmp_path / "bad.h5")
     assert not (tmp_path / "bad.h5").exists()
     s1 = write_store(tmp_path / "s1.h5", INFO, ws[:2], seed=1)
     with pytest.raises(UserError, match="split rule"):

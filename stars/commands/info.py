@@ -2,7 +2,9 @@
 
 Prints the dataset metadata, counts of windows, groups and agents, the distribution of N
 (min / median / max and a histogram), the distribution of every label with its class names,
-and the split sizes in windows and groups.
+the split sizes in windows and groups, and what a full check of the values found
+(:meth:`stars.store.Store.check_values`). A store with bad values is still described; the
+problems are listed under ``check`` and the verb exits with code 2, naming the first on stderr.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import argparse
 import json
 
 import numpy as np
+
+from stars.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,22 +38,33 @@ def histogram(values: np.ndarray, max_bins: int = 12) -> list[tuple[str, int]]:
 
 
 def _distribution(codes: np.ndarray, classes: tuple[str, ...]) -> str:
-    total = int((codes >= 0).sum())  # shares of the labelled entries
+    inside = (codes >= 0) & (codes < len(classes))
+    total = int(inside.sum())  # shares of the validly labelled entries
     parts = []
     for k, name in enumerate(classes):
         c = int((codes == k).sum())
         parts.append(f"{name} {c} ({100 * c / max(total, 1):.1f}%)")
-    none = int((codes < 0).sum())
+    none = int((codes == -1).sum())
     if none:
         parts.append(f"unlabelled {none}")
+    bad = int((~inside & (codes != -1)).sum())
+    if bad:
+        parts.append(f"outside the classes {bad}")
     return ", ".join(parts)
 
 
 def describe(path) -> str:
+    """The report of :func:`inspect` as text."""
+    return inspect(path)[0]
+
+
+def inspect(path) -> tuple[str, list]:
+    """``(report, problems)``: the text ``stars info`` prints and the value problems found."""
     from stars.store import SCHEMA, SCHEMA_VERSION, SPLITS, Store
 
     lines = []
     with Store(path) as st:
+        problems = st.check_values()
         info = st.info
         w = len(st)
         na = st.num_agents
@@ -67,6 +82,9 @@ def describe(path) -> str:
         step_s = f"T={steps[0]}" if steps.size == 1 else f"T={steps.min()}-{steps.max()} (varies)"
         lines.append(f"sampling  {rate_s}, {step_s}")
         type_counts = ", ".join(f"{t} {int((tau == k).sum())}" for k, t in enumerate(info.agent_types))
+        unknown = int(((tau < 0) | (tau >= len(info.agent_types))).sum())
+        if unknown:
+            type_counts += f", {unknown} with codes outside the vocabulary"
         lines.append(f"counts    {w} windows, {len(st.group_names)} groups, {int(na.sum())} agent slots ({type_counts})")
         lines.append(f"N         min {int(na.min())}, median {float(np.median(na)):g}, max {int(na.max())}")
         hist = histogram(na)
@@ -89,9 +107,18 @@ def describe(path) -> str:
             codes = st.pair_label_array(name)
             lines.append(f"pair label {name!r} (ordered pairs i != j): "
                          f"{_distribution(codes, info.pair_label_vocabs[name])}")
-    return "\n".join(lines)
+        if problems:
+            lines.append(f"check     {len(problems)} kinds of invalid values:")
+            lines.extend(f"  {p}" for p in problems)
+        else:
+            lines.append("check     every value within its dataset's vocabularies and ranges")
+    return "\n".join(lines), problems
 
 
 def run(args) -> int:
-    print(describe(args.file))
+    text, problems = inspect(args.file)
+    print(text)
+    if problems:
+        more = f"; {len(problems) - 1} more kinds listed above" if len(problems) > 1 else ""
+        raise UserError(f"{args.file}: invalid values: {problems[0]}{more}")
     return 0
