@@ -170,8 +170,12 @@ class _Column:
     """A chunked, compressed dataset that grows by appended row blocks."""
 
     def __init__(self, h5, name: str, dtype, tail: tuple[int, ...], chunk_rows: int):
+        # A cache of two chunks: a filled chunk goes to the file while the stream goes on, so
+        # a full disk shows at the next check (check_write) rather than at the final close.
+        chunk_bytes = chunk_rows * int(np.prod(tail, dtype=np.int64)) * np.dtype(dtype).itemsize
         self.ds = h5.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype,
-                                    chunks=(chunk_rows, *tail), track_times=False, **_COMPRESSION)
+                                    chunks=(chunk_rows, *tail), track_times=False,
+                                    rdcc_nbytes=2 * chunk_bytes, rdcc_nslots=211, **_COMPRESSION)
         self.buf: list[np.ndarray] = []
         self.n = 0
 

@@ -94,3 +94,108 @@ def test_verbs_other_than_pretrain_refuse_torchrun(monkeypatch, capsys, tmp_path
     monkeypatch.setenv("RANK", "1")  # the other ranks exit 2 too, silently
     assert main(["generate", "--out", str(tmp_path / "x.h5"), "--count", "2"]) == 2
     assert capsys.readouterr().err == ""
+
+
+# --------------------------------------------------------------------------- OS errors
+
+def _fake_verb(monkeypatch, run):
+    import types
+
+    mod = types.ModuleType("fake_verb")
+    mod.add_arguments = lambda p: p.add_argument("path")
+    mod.run = run
+    monkeypatch.setitem(sys.modules, "fake_verb", mod)
+    monkeypatch.setitem(cli.VERBS, "info", ("fake_verb", "x"))
+
+
+H5_WRITE_FAILED = ("Can't decrement id ref count (file write failed: time = Wed Dec 16 03:06:46 2026\n, "
+                   "filename = '/data/.g.h5.stars-tmp-0a1b2c3d-77-abcdefgh', file descriptor = 3, errno = 27, "
+                   "error message = 'File too large', buf = 0x559df849e650, total write size = 42)")
+
+
+@pytest.mark.parametrize("error, line", [
+    (PermissionError(13, "Permission denied", "/ro/x.h5"), "/ro/x.h5: Permission denied"),
+    (IsADirectoryError(21, "is a folder; expected a file name", "out"), "out: is a folder; expected a file name"),
+    (OSError(28, "No space left on device", "/d/.x.h5.stars-tmp-0a1b2c3d-77-abcdefgh"),
+     "/d/x.h5: No space left on device"),
+    (OSError(2, "No such file or directory", "/d/.eval-scratch-abcdefgh/latents/a.png"),
+     "/d: No such file or directory"),
+    (OSError(21, "Is a directory", "a.rrd", "a.rrd"), "a.rrd: Is a directory"),
+    (FileExistsError(17, "File exists", "runs/x"), "runs/x: File exists"),
+    # h5py: the path and errno only inside the message
+    (OSError(13, "Unable to synchronously create file (unable to open file: name = '/ro/.e.h5.stars-tmp-"
+                 "0a1b2c3d-9-abcdefgh', errno = 13, error message = 'Permission denied', flags = 13)"),
+     "/ro/e.h5: Permission denied"),
+    (RuntimeError(H5_WRITE_FAILED), "/data/g.h5: File too large"),
+])
+def test_os_errors_are_one_line_naming_the_path(monkeypatch, capsys, error, line):
+    def run(args):
+        raise error
+
+    _fake_verb(monkeypatch, run)
+    assert cli.main(["info", "x"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"stars info: error: {line}\n"
+
+
+def test_other_runtime_errors_are_not_hidden(monkeypatch):
+    def run(args):
+        raise RuntimeError("a bug")
+
+    _fake_verb(monkeypatch, run)
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["info", "x"])
+
+
+# --------------------------------------------------------------------------- stars clean
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_clean_removes_only_stale_temporaries_of_ours(tmp_path, capsys):
+    import os
+    import time
+
+    from stars.io import host_tag
+
+    host, dead = host_tag(), _dead_pid()
+    run = tmp_path / "runs" / "a" / "checkpoints"
+    run.mkdir(parents=True)
+    stale_file = run / f".best.pt.stars-tmp-{host}-{dead}-abcdefgh"
+    stale_dir = tmp_path / f".report.stars-tmp-{host}-{dead}-abcdefgh"
+    live = tmp_path / f".x.h5.stars-tmp-{host}-{os.getpid()}-abcdefgh"
+    remote = tmp_path / f".y.h5.stars-tmp-00000000-{dead}-abcdefgh"
+    old_scratch = tmp_path / ".eval-scratch-abcd1234"
+    new_legacy = tmp_path / ".z.h5.abcd1234.tmp"
+    user = [tmp_path / "notes.tmp", tmp_path / ".x.h5.backup", run / "best.pt", tmp_path / ".eval-scratch-mine"]
+    for p in (stale_file, live, remote, new_legacy, *user):
+        p.write_text("x")
+    stale_dir.mkdir()
+    (stale_dir / "report.md").write_text("x")
+    old_scratch.mkdir()
+    (old_scratch / "latents").mkdir()
+    two_days_ago = time.time() - 48 * 3600
+    for p in (old_scratch / "latents", old_scratch):
+        os.utime(p, (two_days_ago, two_days_ago))
+    (tmp_path / ".w.h5.stars-tmp-00000000-1-abcdefgh").symlink_to(run / "best.pt")  # links are never ours
+
+    assert cli.main(["clean", str(tmp_path), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("would remove") == 4  # three and the summary
+    assert stale_file.exists() and stale_dir.exists() and old_scratch.exists()
+
+    assert cli.main(["clean", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "removed 3 stale temporaries" in out and "kept 3 in use or recent" in out
+    for gone in (stale_file, stale_dir, old_scratch):
+        assert not gone.exists(), gone
+    for kept in (live, remote, new_legacy, *user):
+        assert kept.exists(), kept
+    assert (tmp_path / ".w.h5.stars-tmp-00000000-1-abcdefgh").is_symlink()
+    # an hour limit of 0 removes what cannot be checked from here, still nothing else
+    assert cli.main(["clean", str(tmp_path), "--older-than", "0"]) == 0
+    assert not remote.exists() and not new_legacy.exists() and live.exists()
+    assert all(p.exists() for p in user)

@@ -109,3 +109,29 @@ def test_cli_lists_one_line_per_family(capsys, tmp_path):
 
 def test_builtin_files_are_shipped():
     assert len(list(FAMILIES_DIR.glob("*.toml"))) >= 10
+
+
+def test_undecodable_and_deeply_nested_toml_are_one_line(tmp_path):
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes(b'name = "x"\ndescription = "caf\xe9"\n')
+    with pytest.raises(UserError, match=r"latin1\.toml: not UTF-8 text \(byte 0xe9 on line 2\)"):
+        load_family(latin1)
+    for name, text in (("arrays", "x = " + "[" * 5000 + "]" * 5000), ("tables", "x = " + "{a = " * 3000 + "1" + "}" * 3000)):
+        deep = tmp_path / f"{name}.toml"
+        deep.write_text(text + "\n")
+        with pytest.raises(UserError, match=rf"{name}\.toml: not valid TOML \(arrays or tables nested too deeply\)"):
+            load_catalogue([deep])
+    folder = tmp_path / "x.toml"
+    folder.mkdir()
+    with pytest.raises(UserError, match="x.toml: is a folder"):
+        load_family(folder)
+
+
+def test_select_refuses_an_empty_list_of_names():
+    cat = load_catalogue()
+    for names in (",", " , ,", []):
+        with pytest.raises(UserError, match="--scenarios: no family named"):
+            select(cat, names)
+    first = next(iter(cat))
+    assert [f.name for f in select(cat, f" {first} ,")] == [first]
+    assert len(select(cat, None)) == len(cat) == len(select(cat, "all"))

@@ -298,3 +298,253 @@ def test_wide_node_attributes_are_chunked_for_random_access(tmp_path):
     with Store(tmp_path / "wide.h5") as st:
         for w in (3, 39, 0):
             np.testing.assert_array_equal(st[w].node_attrs, ws[w].node_attrs)
+
+
+# --------------------------------------------------------------------------- chunk cache
+
+class _CountingFile:
+    """A read-only file object for h5py's fileobj driver that counts the bytes HDF5 reads."""
+
+    def __init__(self, path):
+        self.f = open(path, "rb")
+        self.read_bytes = 0
+
+    def seek(self, *a):
+        return self.f.seek(*a)
+
+    def tell(self):
+        return self.f.tell()
+
+    def read(self, n):
+        b = self.f.read(n)
+        self.read_bytes += len(b)
+        return b
+
+    def flush(self):
+        pass
+
+    def truncate(self, *a):
+        raise OSError("read-only")
+
+    def write(self, b):
+        raise OSError("read-only")
+
+
+def _bytes_read_in_order(path, monkeypatch, cache_bytes=None):
+    import stars.store as store_mod
+
+    if cache_bytes is not None:
+        monkeypatch.setattr(store_mod, "chunk_cache_bytes", lambda ds: cache_bytes)
+    st = Store(path)
+    counting = _CountingFile(path)
+    st.close()
+    st._h5, st._ds = h5py.File(counting, "r"), {}
+    try:
+        for i in range(len(st)):
+            st[i]
+    finally:
+        st._h5.close()
+        counting.f.close()
+    return counting.read_bytes
+
+
+def test_reading_in_order_decompresses_each_chunk_once(tmp_path, monkeypatch):
+    """Each ragged array gets a cache of a few of its own chunks, so windows read in order read
+    the file about once; a cache smaller than a chunk reads a chunk again for every window."""
+    import dataclasses
+
+    from stars.store import CACHE_CHUNKS, chunk_cache_bytes
+
+    info = dataclasses.replace(INFO, node_attr_dim=592)
+    rng = np.random.default_rng(0)
+    ws = []
+    for w in range(120):
+        s = make_window(rng, w)
+        s.node_attrs = rng.normal(size=(s.num_agents, 592)).astype(np.float32)
+        ws.append(s)
+    path = write_store(tmp_path / "wide.h5", info, ws)
+    size = os.path.getsize(path)
+    with Store(path) as st:
+        ds = st._dataset("agent/node_attrs")
+        chunk = int(np.prod(ds.chunks)) * 4
+        assert chunk_cache_bytes(ds) == CACHE_CHUNKS * chunk
+        assert ds.id.get_access_plist().get_chunk_cache()[1] == CACHE_CHUNKS * chunk
+    assert _bytes_read_in_order(path, monkeypatch) <= 1.05 * size
+    assert _bytes_read_in_order(path, monkeypatch, cache_bytes=16) > 5 * size
+
+
+# --------------------------------------------------------------------------- checks by value
+
+def _edit(path, fn):
+    with h5py.File(path, "r+") as h5:
+        fn(h5)
+
+
+def _replace(h5, name, data):
+    del h5[name]
+    h5.create_dataset(name, data=data)
+
+
+def _good(tmp_path, n=12):
+    ws = windows(n)
+    return write_store(tmp_path / "s.h5", INFO, ws), ws
+
+
+def test_written_stores_pass_the_full_check(tmp_path):
+    path, _ = _good(tmp_path, 40)
+    with Store(path) as st:
+        assert st.check_values() == []
+        assert st.validate() is st
+
+
+def _set(name, row_of, value):
+    """An edit setting one entry of dataset ``name``; ``row_of(store)`` gives its row."""
+    def edit(path):
+        with Store(path) as st:
+            row = row_of(st)
+        _edit(path, lambda h5: h5[name].__setitem__(row, value))
+    return edit
+
+
+# (id, edit, dataset, count, first) - counts and positions worked out from the edit
+VALUE_CASES = [
+    ("type-code", _set("agent/tau", lambda st: st._agent_off[3] + 1, 9), "agent/tau", 1, "window 3, agent 1, code 9"),
+    ("negative-type-code", _set("agent/tau", lambda st: st._agent_off[0], -1), "agent/tau", 1,
+     "window 0, agent 0, code -1"),
+    ("nan-track", _set("step/tracks", lambda st: (st._step_off[5] + 0 * st.num_steps[5] + 0, 1), np.nan),
+     "step/tracks", 1, "window 5, agent 0, step 0"),
+    ("node-label", _set("agent/node_labels", lambda st: (st._agent_off[2] + 1, 0), 3), "agent/node_labels", 1,
+     "window 2, agent 1, value 3"),
+    ("pair-label", _set("pair/labels", lambda st: (st._pair_off[4] + 1, 0), 5), "pair/labels", 1,
+     "window 4, pair (0, 1), value 5"),
+    ("node-attrs", _set("agent/node_attrs", lambda st: (st._agent_off[1], 1), np.inf), "agent/node_attrs", 1,
+     "window 1, agent 0"),
+    ("lonely-window", lambda p: _edit(p, lambda h5: h5["step/valid"].__setitem__(
+        slice(0, int(h5["window/step_offset"][1])), False)), "step/valid", 1, "window 0"),
+]
+
+
+@pytest.mark.parametrize("case", VALUE_CASES, ids=[c[0] for c in VALUE_CASES])
+def test_full_check_names_the_bad_value(tmp_path, case):
+    _, edit, dataset, count, first = case
+    path, _ = _good(tmp_path)
+    edit(path)
+    with Store(path) as st:  # opening checks only the layout: these pass it
+        problems = st.check_values()
+        assert [(p.dataset, p.count) for p in problems] == [(dataset, count)]
+        assert problems[0].first.startswith(first)
+        with pytest.raises(UserError, match=f"s.h5: invalid store: {dataset}: {count} "):
+            st.validate()
+
+
+def test_values_at_invalid_steps_and_of_absent_labels_are_not_checked(tmp_path):
+    ws = windows(6)
+    ws[2].valid[1, 0] = False
+    ws[2].valid[0, 0] = True
+    path = write_store(tmp_path / "s.h5", INFO, ws)
+    with Store(path) as st:
+        row = st._step_off[2] + 1 * st.num_steps[2] + 0
+        no_label = int(np.flatnonzero(~st._has_node[:, 1])[0])  # 'observed' is never given
+        arow = st._agent_off[no_label]
+    _edit(path, lambda h5: h5["step/tracks"].__setitem__((row, 0), np.nan))
+    _edit(path, lambda h5: h5["agent/node_labels"].__setitem__((arow, 1), 99))
+    with Store(path) as st:
+        assert st.check_values() == []
+        assert np.isfinite(st[2].tracks).all()  # the reader zeroes invalid steps
+
+
+LAYOUT_CASES = [
+    ("string-tracks", lambda h5: _replace(h5, "step/tracks", np.full(h5["step/tracks"].shape, b"x", "S1")),
+     "step/tracks has dtype |S1, expected floating-point"),
+    ("tau-2d", lambda h5: _replace(h5, "agent/tau", np.stack([h5["agent/tau"][()]] * 2, 1)), "agent/tau has shape"),
+    ("valid-as-float", lambda h5: _replace(h5, "step/valid", h5["step/valid"][()].astype(np.float32)),
+     "step/valid has dtype float32, expected bool"),
+    ("graph-label-99", lambda h5: h5["window/graph_labels"].__setitem__((4, 0), 99),
+     "window/graph_labels: 1 'competence' labels outside -1..1 (first: window 4, value 99)"),
+    ("rate-zero", lambda h5: h5["window/rate"].__setitem__(3, 0.0), "window/rate: 1 rates are not positive"),
+    ("t0-nan", lambda h5: h5["window/t0"].__setitem__(1, np.nan), "window/t0: 1 start times are not finite"),
+    ("info-not-json", lambda h5: h5.attrs.__setitem__("info", "{"), "dataset info attribute unreadable"),
+    ("info-wrong-types", lambda h5: h5.attrs.__setitem__("info", '{"name": 1, "agent_types": 3}'),
+     "dataset info attribute unreadable"),
+    ("info-without-robot", lambda h5: h5.attrs.__setitem__("info", INFO.to_json().replace('"robot"', '"car"')),
+     "dataset info attribute unreadable (RecordError"),
+    ("split-rule-garbage", lambda h5: h5.attrs.__setitem__("split_rule", "[1,"), "split_rule attribute unreadable"),
+    ("num-windows-text", lambda h5: h5.attrs.__setitem__("num_windows", "many"), "num_windows attribute"),
+    ("num-steps-missing", lambda h5: h5.__delitem__("window/num_steps"), "window/num_steps is missing"),
+    ("has-labels-flat", lambda h5: _replace(h5, "window/has_node_labels", h5["window/has_node_labels"][()].reshape(-1)),
+     "window/has_node_labels has shape"),
+    ("groups-not-names", lambda h5: _replace(h5, "groups", np.frombuffer(b"[1, 2]", np.uint8)),
+     "groups is not a JSON list of names"),
+]
+
+
+@pytest.mark.parametrize("case", LAYOUT_CASES, ids=[c[0] for c in LAYOUT_CASES])
+def test_opening_refuses_a_wrong_layout_in_one_line(tmp_path, case):
+    _, edit, message = case
+    path, _ = _good(tmp_path)
+    _edit(path, edit)
+    with pytest.raises(UserError) as e:
+        Store(path)
+    assert str(e.value).startswith(f"{path}: corrupt store: ")
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_unreadable_window_metadata_is_a_user_error(tmp_path):
+    path, _ = _good(tmp_path)
+    _edit(path, lambda h5: h5["meta"].__setitem__(slice(0, 3), np.frombuffer(b"\xff\xfe{", np.uint8)))
+    with Store(path) as st:
+        with pytest.raises(UserError, match="window 0: meta unreadable"):
+            st[0]
+        assert st[1].meta == {"w": 1, "who": ["a", "b"], "x": 0.25}
+        assert [p.dataset for p in st.check_values()] == ["meta"]
+
+
+def test_merge_refuses_invalid_values_before_writing(tmp_path):
+    ws = windows(6)
+    a = write_store(tmp_path / "a.h5", INFO, ws[:3])
+    b = write_store(tmp_path / "b.h5", INFO, ws[3:])
+    with Store(b) as st:
+        row = st._agent_off[1]
+    _edit(b, lambda h5: h5["agent/tau"].__setitem__(row, 5))
+    with pytest.raises(UserError, match=r"b\.h5: invalid store: agent/tau: 1 type codes .*window 1, agent 0, code 5"):
+        merge_stores([a, b], tmp_path / "m.h5")
+    assert not (tmp_path / "m.h5").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5", "b.h5"]
+
+
+def test_negative_split_seeds_are_refused(tmp_path):
+    from stars.store import assign_splits
+
+    with pytest.raises(UserError, match="split seed: expected a whole number >= 0, got -1"):
+        assign_splits(["a", "b"], seed=-1)
+    with pytest.raises(UserError, match="split seed"):
+        write_store(tmp_path / "x.h5", INFO, windows(2), seed=-3)
+    path, _ = _good(tmp_path)
+    with pytest.raises(UserError, match="split seed"):
+        merge_stores([path], tmp_path / "m.h5", seed=-1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"]
+
+
+def test_full_disk_while_writing_a_store_stops_early_and_leaves_nothing(tmp_path, monkeypatch):
+    """The writer checks for a failed write after every block of windows, so a full disk stops
+    it there (the simulator behind it stops too) instead of after the whole stream."""
+    import errno
+
+    import stars.io as sio
+
+    def full(fd, data, offset):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(sio, "_pwrite", full)
+    consumed = []
+
+    def stream():
+        for w in windows(3 * FLUSH_WINDOWS, labels=False):
+            consumed.append(1)
+            yield w
+
+    with pytest.raises(OSError) as e:
+        write_store(tmp_path / "s.h5", INFO, stream())
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(tmp_path / "s.h5")
+    assert len(consumed) < 3 * FLUSH_WINDOWS
+    assert list(tmp_path.iterdir()) == []
