@@ -50,7 +50,7 @@ import numpy as np
 from stars.errors import RecordError, UserError
 from stars.io import atomic_h5, check_write
 from stars.record import DatasetInfo, Scenario
-from stars.store_check import check_dataset
+from stars.store_check import load_index
 
 SCHEMA = "stars.store"
 SCHEMA_VERSION = 1
@@ -398,15 +398,6 @@ def chunk_cache_bytes(ds) -> int:
     return CACHE_CHUNKS * int(np.prod(ds.chunks)) * ds.dtype.itemsize
 
 
-def _attr_text(value) -> str:
-    """An HDF5 string attribute as ``str`` (h5py gives ``str``, ``bytes`` or a numpy scalar)."""
-    if isinstance(value, bytes | np.bytes_):
-        return bytes(value).decode()
-    if isinstance(value, str):
-        return value
-    raise TypeError(f"expected a string, got {type(value).__name__}")
-
-
 class Store:
     """Read access to one store: ``len(store)``, ``store[i] -> Scenario``, splits, counts.
 
@@ -505,135 +496,8 @@ class Store:
         raise UserError(f"{self.path}: corrupt store: {problem}")
 
     def _load_index(self, h5):
-        """Read the per-window index and check the layout: schema, dtypes and shapes of every
-        dataset, offsets against the window sizes, and the values held in memory anyway
-        (rates, start times, graph labels, groups, splits). The ragged values are checked by
-        :meth:`validate`."""
-        fail = self._fail
-        schema = h5.attrs.get("schema")
-        if isinstance(schema, bytes):
-            schema = schema.decode(errors="replace")
-        if schema != SCHEMA:
-            raise UserError(f"{self.path}: not a STARS store (schema {schema!r}, expected {SCHEMA!r})")
-        version = h5.attrs.get("schema_version")
-        try:
-            version_ok = version is not None and int(version) == SCHEMA_VERSION
-        except (TypeError, ValueError):
-            version_ok = False
-        if not version_ok:
-            raise UserError(f"{self.path}: store schema version {version}, this build reads version {SCHEMA_VERSION}")
-        try:
-            self.info = DatasetInfo.from_json(_attr_text(h5.attrs["info"]))
-        except (KeyError, ValueError, TypeError, AttributeError, RecordError) as e:
-            fail(f"dataset info attribute unreadable ({type(e).__name__}: {e})")
-        try:
-            self.split_rule = json.loads(_attr_text(h5.attrs.get("split_rule", '{"method": "given"}')))
-        except (ValueError, TypeError) as e:
-            fail(f"split_rule attribute unreadable ({e})")
-        if not isinstance(self.split_rule, dict) or not isinstance(self.split_rule.get("method"), str):
-            fail(f"split_rule attribute is not a split rule: {self.split_rule!r}")
-        self._node_names, self._graph_names, self._pair_names = _label_names(self.info)
-        try:
-            w = int(h5.attrs["num_windows"])
-        except (KeyError, TypeError, ValueError):
-            fail("num_windows attribute missing or not a number")
-        if w < 1:
-            fail(f"num_windows is {w}; a store holds at least one window")
-        if "window" not in h5:
-            fail("window is missing")
-        win = h5["window"]
-        kn, kg, kp = len(self._node_names), len(self._graph_names), len(self._pair_names)
-        spec = {k: ("iu", (), w + 1) for k in ("agent_offset", "step_offset", "wall_offset", "meta_offset")}
-        spec.update({"num_agents": ("iu", (), w), "num_steps": ("iu", (), w), "rate": ("fiu", (), w),
-                     "t0": ("fiu", (), w), "group": ("iu", (), w), "split": ("iu", (), w)})
-        if kn:
-            spec["has_node_labels"] = ("b", (kn,), w)
-        if kg:
-            spec["graph_labels"] = ("iu", (kg,), w)
-            spec["has_graph_labels"] = ("b", (kg,), w)
-        if kp:
-            spec["pair_offset"] = ("iu", (), w + 1)
-            spec["has_pair_labels"] = ("b", (kp,), w)
-        arr = {}
-        for k, (kinds, tail, n) in spec.items():
-            arr[k] = check_dataset(win, k, kinds, tail, lambda m: fail(f"window/{m}"), rows=n)[()]
-        na = arr["num_agents"].astype(np.int64)
-        nt = arr["num_steps"].astype(np.int64)
-        if (na < 2).any() or (nt < 1).any():
-            fail("window/num_agents or num_steps out of range")
-
-        def check_offsets(key, sizes, rows, what):
-            o = arr[key].astype(np.int64)
-            if o[0] != 0 or not np.array_equal(np.diff(o), sizes):
-                bad = int(np.flatnonzero(np.diff(o) != sizes)[0]) if o[0] == 0 else 0
-                fail(f"window/{key} disagrees with the window sizes at window {bad}")
-            if o[-1] != rows:
-                fail(f"window/{key} ends at {o[-1]} but {what} has {rows} rows")
-            return o
-
-        def rows(name, kinds, tail=()):
-            return check_dataset(h5, name, kinds, tail, fail).shape[0]
-
-        def counts(key):
-            d = np.diff(arr[key].astype(np.int64))
-            if (d < 0).any():
-                fail(f"window/{key} decreases at window {int(np.flatnonzero(d < 0)[0])}")
-            return d
-
-        n_agent_rows = rows("agent/tau", "iu")
-        self._agent_off = check_offsets("agent_offset", na, n_agent_rows, "agent/tau")
-        self._step_off = check_offsets("step_offset", na * nt, rows("step/tracks", "f", (3,)), "step/tracks")
-        if rows("step/valid", "b") != self._step_off[-1]:
-            fail("step/valid and step/tracks have different lengths")
-        self._wall_off = check_offsets("wall_offset", counts("wall_offset"), rows("walls", "f", (4,)), "walls")
-        self._meta_off = check_offsets("meta_offset", counts("meta_offset"), rows("meta", "u"), "meta")
-        if self.info.node_attr_dim:
-            if rows("agent/node_attrs", "f", (self.info.node_attr_dim,)) != n_agent_rows:
-                fail("agent/node_attrs and agent/tau have different lengths")
-        if kn:
-            if rows("agent/node_labels", "iu", (kn,)) != n_agent_rows:
-                fail("agent/node_labels and agent/tau have different lengths")
-            self._has_node = arr["has_node_labels"]
-        if kp:
-            self._pair_off = check_offsets("pair_offset", na * na, rows("pair/labels", "iu", (kp,)), "pair/labels")
-            self._has_pair = arr["has_pair_labels"]
-        if kg:
-            self._graph_labels = arr["graph_labels"].astype(np.int64)
-            self._has_graph = arr["has_graph_labels"]
-            for k, name in enumerate(self._graph_names):
-                size = len(self.info.graph_label_vocabs[name])
-                lab = self._graph_labels[:, k]
-                bad = np.flatnonzero(self._has_graph[:, k] & ((lab < -1) | (lab >= size)))
-                if bad.size:
-                    fail(f"window/graph_labels: {bad.size} {name!r} labels outside -1..{size - 1} "
-                         f"(first: window {bad[0]}, value {lab[bad[0]]})")
-        try:
-            check_dataset(h5, "groups", "u", (), fail)
-            self._group_names = json.loads(bytes(h5["groups"][()]).decode())
-        except (ValueError, UnicodeDecodeError) as e:
-            fail(f"groups unreadable ({e})")
-        if not isinstance(self._group_names, list) or not all(isinstance(g, str) for g in self._group_names):
-            fail("groups is not a JSON list of names")
-        g = arr["group"].astype(np.int64)
-        if g.min() < 0 or g.max() >= len(self._group_names):
-            fail("window/group points outside the group table")
-        s = arr["split"].astype(np.int64)
-        if s.min() < 0 or s.max() >= len(SPLITS):
-            fail("window/split holds a code other than train/val/test")
-        rates, t0s = arr["rate"].astype(np.float64), arr["t0"].astype(np.float64)
-        bad = np.flatnonzero(~(np.isfinite(rates) & (rates > 0)))
-        if bad.size:
-            fail(f"window/rate: {bad.size} rates are not positive numbers of Hz (first: window {bad[0]}, {rates[bad[0]]})")
-        bad = np.flatnonzero(~np.isfinite(t0s))
-        if bad.size:
-            fail(f"window/t0: {bad.size} start times are not finite (first: window {bad[0]}, {t0s[bad[0]]})")
-        self._group_idx = g
-        self._split_codes = s
-        self.num_agents = na
-        self.num_steps = nt
-        self.rates = rates
-        self.t0s = t0s
-        self._len = w
+        """Read the per-window index and check the layout (:func:`stars.store_check.load_index`)."""
+        load_index(self, h5)
 
     # -- values
     def check_values(self) -> list:
