@@ -389,13 +389,26 @@ def write_store(
 
 CACHE_CHUNKS = 4
 """Chunks of each ragged array a reader keeps decompressed (a window spans one or two)."""
-CACHE_SLOTS = 401
-"""Hash slots of each dataset's chunk cache (a prime, about 100 per cached chunk)."""
+CACHE_WHOLE_BYTES = 32 << 20
+"""An array of at most this many bytes (uncompressed) is cached whole: random reads of a small
+store (shuffled training batches) then decompress each chunk once, as sequential reads do."""
 
 
-def chunk_cache_bytes(ds) -> int:
-    """Bytes of :data:`CACHE_CHUNKS` chunks of dataset ``ds`` (uncompressed)."""
-    return CACHE_CHUNKS * int(np.prod(ds.chunks)) * ds.dtype.itemsize
+def chunk_cache(ds) -> tuple[int, int]:
+    """``(bytes, hash slots)`` of the chunk cache for dataset ``ds``, from its own chunks: the
+    whole array when it is small (:data:`CACHE_WHOLE_BYTES`), else :data:`CACHE_CHUNKS` chunks."""
+    chunk = int(np.prod(ds.chunks)) * ds.dtype.itemsize
+    n_chunks = -(-int(ds.shape[0]) // int(ds.chunks[0])) if ds.shape[0] else 0
+    whole = n_chunks * chunk
+    cached = max(n_chunks if whole <= CACHE_WHOLE_BYTES else 0, CACHE_CHUNKS)
+    return cached * chunk, _prime_at_least(max(401, 10 * cached))
+
+
+def _prime_at_least(n: int) -> int:
+    """HDF5 wants a prime number of hash slots (about 10 to 100 per cached chunk)."""
+    while any(n % k == 0 for k in range(2, int(n**0.5) + 1)):
+        n += 1
+    return n
 
 
 class Store:
@@ -439,13 +452,13 @@ class Store:
         return self._h5
 
     def _dataset(self, name: str):
-        """Dataset ``name`` opened with a chunk cache of :data:`CACHE_CHUNKS` of its own chunks.
+        """Dataset ``name`` opened with a chunk cache sized from its own chunks (:func:`chunk_cache`).
 
         A window's rows are a slice of each ragged array, and consecutive windows share the
-        chunk at their boundary: a cache smaller than one chunk (HDF5's default is 1 MB; node
-        attribute chunks of older stores are 9.7 MB) decompresses that chunk again for every
-        window. Sizing per dataset keeps an open store's cache to a few chunks per array
-        rather than a fixed amount whatever the chunks.
+        chunk at their boundary: a cache smaller than one chunk (node attribute chunks of
+        older stores are 9.7 MB) decompresses that chunk again for every window. Sizing per
+        dataset bounds an open store's cache by its data (a small store) or by a few chunks
+        per array (a large one), rather than a fixed 64 MB per array whatever the store.
         """
         ds = self._ds.get(name)
         if ds is None:
@@ -453,11 +466,11 @@ class Store:
             h5 = self._file()
             ds = h5[name]
             if ds.chunks is not None:
-                nbytes = chunk_cache_bytes(ds)
+                nbytes, nslots = chunk_cache(ds)
                 ds.id.close()  # HDF5 keeps the access properties of a dataset already open
                 dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
-                dapl.set_chunk_cache(CACHE_SLOTS, nbytes, 0.75)
-                ds = h5py.Dataset(h5py.h5d.open(h5.id, name.encode(), dapl=dapl))
+                dapl.set_chunk_cache(nslots, nbytes, 0.75)
+                ds = h5py.Dataset(h5py.h5d.open(h5.id, name.encode(), dapl=dapl), readonly=True)
             self._ds[name] = ds
         return ds
 

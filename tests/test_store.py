@@ -330,47 +330,56 @@ class _CountingFile:
         raise OSError("read-only")
 
 
-def _bytes_read_in_order(path, monkeypatch, cache_bytes=None):
-    import stars.store as store_mod
-
-    if cache_bytes is not None:
-        monkeypatch.setattr(store_mod, "chunk_cache_bytes", lambda ds: cache_bytes)
+def _bytes_read(path, order):
+    """Bytes HDF5 reads from the file while a store reads windows in ``order``."""
     st = Store(path)
     counting = _CountingFile(path)
     st.close()
     st._h5, st._ds = h5py.File(counting, "r"), {}
     try:
-        for i in range(len(st)):
-            st[i]
+        for i in order:
+            st[int(i)]
     finally:
         st._h5.close()
         counting.f.close()
     return counting.read_bytes
 
 
-def test_reading_in_order_decompresses_each_chunk_once(tmp_path, monkeypatch):
-    """Each ragged array gets a cache of a few of its own chunks, so windows read in order read
-    the file about once; a cache smaller than a chunk reads a chunk again for every window."""
+def test_chunk_cache_reads_each_chunk_once(tmp_path, monkeypatch):
+    """Each ragged array's cache is sized from its own chunks: a small array is cached whole, so
+    even windows read in random order (shuffled batches) read the file about once; a large one
+    keeps four chunks, enough for windows read in order; a cache smaller than a chunk reads a
+    chunk again for every window."""
     import dataclasses
 
-    from stars.store import CACHE_CHUNKS, chunk_cache_bytes
+    import stars.store as store_mod
+    from stars.store import CACHE_CHUNKS, chunk_cache
 
     info = dataclasses.replace(INFO, node_attr_dim=592)
     rng = np.random.default_rng(0)
     ws = []
-    for w in range(120):
-        s = make_window(rng, w)
+    for w in range(400):
+        s = make_window(rng, w, n=6)
         s.node_attrs = rng.normal(size=(s.num_agents, 592)).astype(np.float32)
         ws.append(s)
     path = write_store(tmp_path / "wide.h5", info, ws)
     size = os.path.getsize(path)
+    in_order, shuffled = np.arange(len(ws)), np.random.default_rng(1).permutation(len(ws))
     with Store(path) as st:
         ds = st._dataset("agent/node_attrs")
         chunk = int(np.prod(ds.chunks)) * 4
-        assert chunk_cache_bytes(ds) == CACHE_CHUNKS * chunk
-        assert ds.id.get_access_plist().get_chunk_cache()[1] == CACHE_CHUNKS * chunk
-    assert _bytes_read_in_order(path, monkeypatch) <= 1.05 * size
-    assert _bytes_read_in_order(path, monkeypatch, cache_bytes=16) > 5 * size
+        n_chunks = -(-ds.shape[0] // ds.chunks[0])
+        assert n_chunks > CACHE_CHUNKS  # so that "whole" and "four chunks" differ here
+        assert chunk_cache(ds)[0] == n_chunks * chunk
+        assert ds.id.get_access_plist().get_chunk_cache()[1] == n_chunks * chunk
+    assert _bytes_read(path, shuffled) <= 1.05 * size
+    monkeypatch.setattr(store_mod, "CACHE_WHOLE_BYTES", 0)  # as for a large store
+    with Store(path) as st:
+        assert chunk_cache(st._dataset("agent/node_attrs"))[0] == CACHE_CHUNKS * chunk
+    assert _bytes_read(path, in_order) <= 1.05 * size
+    assert _bytes_read(path, shuffled) > 1.5 * size
+    monkeypatch.setattr(store_mod, "chunk_cache", lambda ds: (16, 401))
+    assert _bytes_read(path, in_order) > 5 * size
 
 
 # --------------------------------------------------------------------------- checks by value
