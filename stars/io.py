@@ -156,8 +156,7 @@ def _prefix(path: Path) -> str:
 
 def _named(e: OSError, path: Path) -> OSError:
     """The same error, naming ``path`` (the target) instead of a temporary or nothing."""
-    new = OSError(e.errno, e.strerror or os.strerror(e.errno or 0) or str(e), str(path))
-    return new
+    return OSError(e.errno, e.strerror or os.strerror(e.errno or 0) or str(e), str(path))
 
 
 def _prepare(path: Path) -> None:
