@@ -42,15 +42,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from stars.errors import RecordError, UserError
-from stars.io import publish
+from stars.io import atomic_h5, check_write
 from stars.record import DatasetInfo, Scenario
+from stars.store_check import load_index
 
 SCHEMA = "stars.store"
 SCHEMA_VERSION = 1
@@ -87,6 +87,13 @@ def _check_fractions(fractions) -> np.ndarray:
     return f / f.sum()
 
 
+def check_seed(seed, what: str = "seed") -> int:
+    """A seed is a whole number >= 0 (numpy refuses negative ones); a :class:`UserError` otherwise."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise UserError(f"{what}: expected a whole number >= 0, got {seed!r}")
+    return int(seed)
+
+
 def assign_splits(groups: Sequence[str], fractions=(0.8, 0.1, 0.1), seed: int = 0,
                   method: str = "exact") -> np.ndarray:
     """Split of every window, by its group, so that no group is in two splits.
@@ -105,6 +112,7 @@ def assign_splits(groups: Sequence[str], fractions=(0.8, 0.1, 0.1), seed: int = 
         ``[W]`` array of ``"train"`` / ``"val"`` / ``"test"``.
     """
     f = _check_fractions(fractions)
+    seed = check_seed(seed, "split seed")
     groups = np.asarray([str(g) for g in groups], dtype=object)
     names = sorted(set(groups.tolist()))
     if method == "exact":
@@ -162,8 +170,12 @@ class _Column:
     """A chunked, compressed dataset that grows by appended row blocks."""
 
     def __init__(self, h5, name: str, dtype, tail: tuple[int, ...], chunk_rows: int):
+        # A cache of two chunks: a filled chunk goes to the file while the stream goes on, so
+        # a full disk shows at the next check (check_write) rather than at the final close.
+        chunk_bytes = chunk_rows * int(np.prod(tail, dtype=np.int64)) * np.dtype(dtype).itemsize
         self.ds = h5.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype,
-                                    chunks=(chunk_rows, *tail), track_times=False, **_COMPRESSION)
+                                    chunks=(chunk_rows, *tail), track_times=False,
+                                    rdcc_nbytes=2 * chunk_bytes, rdcc_nslots=211, **_COMPRESSION)
         self.buf: list[np.ndarray] = []
         self.n = 0
 
@@ -206,7 +218,7 @@ def _rule_json(method: str, fractions, seed: int) -> str:
     if method == "given":
         return json.dumps({"method": "given"}, sort_keys=True)
     return json.dumps({"method": method, "fractions": [float(x) for x in _check_fractions(fractions)],
-                       "seed": int(seed)}, sort_keys=True)
+                       "seed": check_seed(seed, "split seed")}, sort_keys=True)
 
 
 def write_store(
@@ -238,7 +250,6 @@ def write_store(
     Returns:
         The path written.
     """
-    h5py = _h5py()
     path = Path(path)
     _check_info(info)
     if splits is None:
@@ -251,137 +262,154 @@ def write_store(
     kn, kg, kp = len(node_names), len(graph_names), len(pair_names)
     dv = info.node_attr_dim
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w", libver="earliest", track_order=False) as h5:
-            cols = {
-                "tau": _Column(h5, "agent/tau", np.int16, (), _ROW_CHUNK["agent"]),
-                "tracks": _Column(h5, "step/tracks", np.float32, (3,), _ROW_CHUNK["step"]),
-                "valid": _Column(h5, "step/valid", bool, (), _ROW_CHUNK["step"]),
-                "walls": _Column(h5, "walls", np.float32, (4,), _ROW_CHUNK["walls"]),
-                "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
-            }
+    with atomic_h5(path, libver="earliest", track_order=False) as h5:
+        cols = {
+            "tau": _Column(h5, "agent/tau", np.int16, (), _ROW_CHUNK["agent"]),
+            "tracks": _Column(h5, "step/tracks", np.float32, (3,), _ROW_CHUNK["step"]),
+            "valid": _Column(h5, "step/valid", bool, (), _ROW_CHUNK["step"]),
+            "walls": _Column(h5, "walls", np.float32, (4,), _ROW_CHUNK["walls"]),
+            "meta": _Column(h5, "meta", np.uint8, (), _ROW_CHUNK["meta"]),
+        }
+        if dv:
+            # about 1 MB per chunk: a random read decompresses one chunk, not 4096 x d_v floats
+            cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,),
+                                    max(16, min(_ROW_CHUNK["agent"], (1 << 20) // (4 * dv))))
+        if kn:
+            cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
+        if kp:
+            cols["pair"] = _Column(h5, "pair/labels", np.int16, (kp,), _ROW_CHUNK["pair"])
+        n_agents, n_steps, n_walls, n_meta = [], [], [], []
+        rates, t0s, group_idx, group_names, group_code = [], [], [], [], {}
+        graph_lab, has_node, has_graph, has_pair = [], [], [], []
+
+        it = scenarios
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
+        w = -1
+        for w, sc in enumerate(it):
+            if validate:
+                sc.validate(info, where=f"window {w}")
+            n, t = sc.num_agents, sc.num_steps
+            cols["tau"].add(sc.tau.astype(np.int16))
+            cols["tracks"].add(sc.tracks.reshape(n * t, 3))
+            cols["valid"].add(sc.valid.reshape(n * t))
+            cols["walls"].add(sc.walls.reshape(-1, 4))
+            meta = json.dumps(sc.meta, sort_keys=True, separators=(",", ":")).encode()
+            cols["meta"].add(np.frombuffer(meta, np.uint8))
             if dv:
-                # about 1 MB per chunk: a random read decompresses one chunk, not 4096 x d_v floats
-                cols["attrs"] = _Column(h5, "agent/node_attrs", np.float32, (dv,),
-                                        max(16, min(_ROW_CHUNK["agent"], (1 << 20) // (4 * dv))))
+                cols["attrs"].add(sc.node_attrs.reshape(n, dv))
             if kn:
-                cols["node"] = _Column(h5, "agent/node_labels", np.int16, (kn,), _ROW_CHUNK["agent"])
+                lab = np.full((n, kn), -1, np.int16)
+                for k, name in enumerate(node_names):
+                    if name in sc.node_labels:
+                        lab[:, k] = sc.node_labels[name]
+                cols["node"].add(lab)
+                has_node.append([name in sc.node_labels for name in node_names])
             if kp:
-                cols["pair"] = _Column(h5, "pair/labels", np.int16, (kp,), _ROW_CHUNK["pair"])
-            n_agents, n_steps, n_walls, n_meta = [], [], [], []
-            rates, t0s, group_idx, group_names, group_code = [], [], [], [], {}
-            graph_lab, has_node, has_graph, has_pair = [], [], [], []
-
-            it = scenarios
-            if progress:
-                from tqdm import tqdm
-
-                it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
-            w = -1
-            for w, sc in enumerate(it):
-                if validate:
-                    sc.validate(info, where=f"window {w}")
-                n, t = sc.num_agents, sc.num_steps
-                cols["tau"].add(sc.tau.astype(np.int16))
-                cols["tracks"].add(sc.tracks.reshape(n * t, 3))
-                cols["valid"].add(sc.valid.reshape(n * t))
-                cols["walls"].add(sc.walls.reshape(-1, 4))
-                meta = json.dumps(sc.meta, sort_keys=True, separators=(",", ":")).encode()
-                cols["meta"].add(np.frombuffer(meta, np.uint8))
-                if dv:
-                    cols["attrs"].add(sc.node_attrs.reshape(n, dv))
-                if kn:
-                    lab = np.full((n, kn), -1, np.int16)
-                    for k, name in enumerate(node_names):
-                        if name in sc.node_labels:
-                            lab[:, k] = sc.node_labels[name]
-                    cols["node"].add(lab)
-                    has_node.append([name in sc.node_labels for name in node_names])
-                if kp:
-                    lab = np.full((n * n, kp), -1, np.int16)
-                    for k, name in enumerate(pair_names):
-                        if name in sc.pair_labels:
-                            lab[:, k] = sc.pair_labels[name].reshape(n * n)
-                    cols["pair"].add(lab)
-                    has_pair.append([name in sc.pair_labels for name in pair_names])
-                if kg:
-                    graph_lab.append([sc.graph_labels.get(name, -1) for name in graph_names])
-                    has_graph.append([name in sc.graph_labels for name in graph_names])
-                extra = set(sc.node_labels) - set(node_names) or set(sc.graph_labels) - set(graph_names) \
-                    or set(sc.pair_labels) - set(pair_names)
-                if extra:  # only reachable with validate=False
-                    raise RecordError(f"window {w}: labels {sorted(extra)} are not in the dataset's vocabularies")
-                n_agents.append(n)
-                n_steps.append(t)
-                n_walls.append(len(sc.walls))
-                n_meta.append(len(meta))
-                rates.append(sc.rate)
-                t0s.append(sc.t0)
-                if sc.group not in group_code:
-                    group_code[sc.group] = len(group_names)
-                    group_names.append(sc.group)
-                group_idx.append(group_code[sc.group])
-                if (w + 1) % FLUSH_WINDOWS == 0:
-                    for c in cols.values():
-                        c.flush()
-            for c in cols.values():
-                c.flush()
-            num = w + 1
-            if num == 0:
-                raise UserError(f"{path}: no windows to write")
-
-            groups_per_window = [group_names[g] for g in group_idx]
-            if splits is None:
-                split_codes = _split_codes(assign_splits(groups_per_window, split_fractions, seed, split_method),
-                                           num, str(path))
-            elif callable(splits):
-                split_codes = _split_codes(splits(groups_per_window), num, str(path))
-            else:
-                split_codes = _split_codes(splits, num, str(path))
-
-            na = np.asarray(n_agents, np.int64)
-            nt = np.asarray(n_steps, np.int64)
-
-            def offsets(sizes):
-                return np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
-
-            _fixed(h5, "window/agent_offset", offsets(na))
-            _fixed(h5, "window/step_offset", offsets(na * nt))
-            if kp:
-                _fixed(h5, "window/pair_offset", offsets(na * na))
-            _fixed(h5, "window/wall_offset", offsets(n_walls))
-            _fixed(h5, "window/meta_offset", offsets(n_meta))
-            _fixed(h5, "window/num_agents", na.astype(np.int32))
-            _fixed(h5, "window/num_steps", nt.astype(np.int32))
-            _fixed(h5, "window/rate", np.asarray(rates, np.float64))
-            _fixed(h5, "window/t0", np.asarray(t0s, np.float64))
-            _fixed(h5, "window/group", np.asarray(group_idx, np.int32))
-            _fixed(h5, "window/split", split_codes)
-            if kn:
-                _fixed(h5, "window/has_node_labels", np.asarray(has_node, bool).reshape(num, kn))
+                lab = np.full((n * n, kp), -1, np.int16)
+                for k, name in enumerate(pair_names):
+                    if name in sc.pair_labels:
+                        lab[:, k] = sc.pair_labels[name].reshape(n * n)
+                cols["pair"].add(lab)
+                has_pair.append([name in sc.pair_labels for name in pair_names])
             if kg:
-                _fixed(h5, "window/graph_labels", np.asarray(graph_lab, np.int16).reshape(num, kg))
-                _fixed(h5, "window/has_graph_labels", np.asarray(has_graph, bool).reshape(num, kg))
-            if kp:
-                _fixed(h5, "window/has_pair_labels", np.asarray(has_pair, bool).reshape(num, kp))
-            groups_json = json.dumps(group_names, separators=(",", ":")).encode()
-            _fixed(h5, "groups", np.frombuffer(groups_json, np.uint8))
-            h5.attrs["schema"] = SCHEMA
-            h5.attrs["schema_version"] = SCHEMA_VERSION
-            h5.attrs["info"] = info.to_json()
-            h5.attrs["num_windows"] = num
-            h5.attrs["split_rule"] = rule
-        publish(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+                graph_lab.append([sc.graph_labels.get(name, -1) for name in graph_names])
+                has_graph.append([name in sc.graph_labels for name in graph_names])
+            extra = set(sc.node_labels) - set(node_names) or set(sc.graph_labels) - set(graph_names) \
+                or set(sc.pair_labels) - set(pair_names)
+            if extra:  # only reachable with validate=False
+                raise RecordError(f"window {w}: labels {sorted(extra)} are not in the dataset's vocabularies")
+            n_agents.append(n)
+            n_steps.append(t)
+            n_walls.append(len(sc.walls))
+            n_meta.append(len(meta))
+            rates.append(sc.rate)
+            t0s.append(sc.t0)
+            if sc.group not in group_code:
+                group_code[sc.group] = len(group_names)
+                group_names.append(sc.group)
+            group_idx.append(group_code[sc.group])
+            if (w + 1) % FLUSH_WINDOWS == 0:
+                for c in cols.values():
+                    c.flush()
+                check_write(h5)
+        for c in cols.values():
+            c.flush()
+        num = w + 1
+        if num == 0:
+            raise UserError(f"{path}: no windows to write")
+
+        groups_per_window = [group_names[g] for g in group_idx]
+        if splits is None:
+            split_codes = _split_codes(assign_splits(groups_per_window, split_fractions, seed, split_method),
+                                       num, str(path))
+        elif callable(splits):
+            split_codes = _split_codes(splits(groups_per_window), num, str(path))
+        else:
+            split_codes = _split_codes(splits, num, str(path))
+
+        na = np.asarray(n_agents, np.int64)
+        nt = np.asarray(n_steps, np.int64)
+
+        def offsets(sizes):
+            return np.concatenate([[0], np.cumsum(sizes, dtype=np.int64)]).astype(np.int64)
+
+        _fixed(h5, "window/agent_offset", offsets(na))
+        _fixed(h5, "window/step_offset", offsets(na * nt))
+        if kp:
+            _fixed(h5, "window/pair_offset", offsets(na * na))
+        _fixed(h5, "window/wall_offset", offsets(n_walls))
+        _fixed(h5, "window/meta_offset", offsets(n_meta))
+        _fixed(h5, "window/num_agents", na.astype(np.int32))
+        _fixed(h5, "window/num_steps", nt.astype(np.int32))
+        _fixed(h5, "window/rate", np.asarray(rates, np.float64))
+        _fixed(h5, "window/t0", np.asarray(t0s, np.float64))
+        _fixed(h5, "window/group", np.asarray(group_idx, np.int32))
+        _fixed(h5, "window/split", split_codes)
+        if kn:
+            _fixed(h5, "window/has_node_labels", np.asarray(has_node, bool).reshape(num, kn))
+        if kg:
+            _fixed(h5, "window/graph_labels", np.asarray(graph_lab, np.int16).reshape(num, kg))
+            _fixed(h5, "window/has_graph_labels", np.asarray(has_graph, bool).reshape(num, kg))
+        if kp:
+            _fixed(h5, "window/has_pair_labels", np.asarray(has_pair, bool).reshape(num, kp))
+        groups_json = json.dumps(group_names, separators=(",", ":")).encode()
+        _fixed(h5, "groups", np.frombuffer(groups_json, np.uint8))
+        h5.attrs["schema"] = SCHEMA
+        h5.attrs["schema_version"] = SCHEMA_VERSION
+        h5.attrs["info"] = info.to_json()
+        h5.attrs["num_windows"] = num
+        h5.attrs["split_rule"] = rule
     return path
 
 
 # --------------------------------------------------------------------------- reading
+
+CACHE_CHUNKS = 4
+"""Chunks of each ragged array a reader keeps decompressed (a window spans one or two)."""
+CACHE_WHOLE_BYTES = 32 << 20
+"""An array of at most this many bytes (uncompressed) is cached whole: random reads of a small
+store (shuffled training batches) then decompress each chunk once, as sequential reads do."""
+
+
+def chunk_cache(ds) -> tuple[int, int]:
+    """``(bytes, hash slots)`` of the chunk cache for dataset ``ds``, from its own chunks: the
+    whole array when it is small (:data:`CACHE_WHOLE_BYTES`), else :data:`CACHE_CHUNKS` chunks."""
+    chunk = int(np.prod(ds.chunks)) * ds.dtype.itemsize
+    n_chunks = -(-int(ds.shape[0]) // int(ds.chunks[0])) if ds.shape[0] else 0
+    whole = n_chunks * chunk
+    cached = max(n_chunks if whole <= CACHE_WHOLE_BYTES else 0, CACHE_CHUNKS)
+    return cached * chunk, _prime_at_least(max(401, 10 * cached))
+
+
+def _prime_at_least(n: int) -> int:
+    """HDF5 wants a prime number of hash slots (about 10 to 100 per cached chunk)."""
+    while any(n % k == 0 for k in range(2, int(n**0.5) + 1)):
+        n += 1
+    return n
+
 
 class Store:
     """Read access to one store: ``len(store)``, ``store[i] -> Scenario``, splits, counts.
@@ -413,9 +441,8 @@ class Store:
         if not self.path.exists():
             raise UserError(f"{self.path}: file not found")
         try:
-            # a chunk cache larger than any one chunk (node attributes: 4096 x 592 floats = 9.7 MB),
-            # or every read of a window decompresses its chunks again
-            self._h5 = h5py.File(self.path, "r", rdcc_nbytes=64 << 20, rdcc_nslots=40009)
+            # window reads get a chunk cache sized to their dataset's chunks (see _dataset)
+            self._h5 = h5py.File(self.path, "r")
         except OSError as e:
             msg = str(e)
             why = "truncated file" if "truncated" in msg else "not a readable HDF5 file"
@@ -424,12 +451,32 @@ class Store:
         self._ds = {}
         return self._h5
 
-    def _rows(self, name: str, a: int, b: int) -> np.ndarray:
-        """Rows ``[a, b)`` of dataset ``name`` (low-level read: a fraction of h5py's slicing cost)."""
-        h5 = self._file()
+    def _dataset(self, name: str):
+        """Dataset ``name`` opened with a chunk cache sized from its own chunks (:func:`chunk_cache`).
+
+        A window's rows are a slice of each ragged array, and consecutive windows share the
+        chunk at their boundary: a cache smaller than one chunk (node attribute chunks of
+        older stores are 9.7 MB) decompresses that chunk again for every window. Sizing per
+        dataset bounds an open store's cache by its data (a small store) or by a few chunks
+        per array (a large one), rather than a fixed 64 MB per array whatever the store.
+        """
         ds = self._ds.get(name)
         if ds is None:
-            ds = self._ds[name] = h5[name]
+            h5py = _h5py()
+            h5 = self._file()
+            ds = h5[name]
+            if ds.chunks is not None:
+                nbytes, nslots = chunk_cache(ds)
+                ds.id.close()  # HDF5 keeps the access properties of a dataset already open
+                dapl = h5py.h5p.create(h5py.h5p.DATASET_ACCESS)
+                dapl.set_chunk_cache(nslots, nbytes, 0.75)
+                ds = h5py.Dataset(h5py.h5d.open(h5.id, name.encode(), dapl=dapl), readonly=True)
+            self._ds[name] = ds
+        return ds
+
+    def _rows(self, name: str, a: int, b: int) -> np.ndarray:
+        """Rows ``[a, b)`` of dataset ``name`` (low-level read: a fraction of h5py's slicing cost)."""
+        ds = self._dataset(name)
         a, b = int(a), int(b)
         tail = ds.shape[1:]
         out = np.empty((b - a, *tail), ds.dtype)
@@ -462,89 +509,28 @@ class Store:
         raise UserError(f"{self.path}: corrupt store: {problem}")
 
     def _load_index(self, h5):
-        schema = h5.attrs.get("schema")
-        if isinstance(schema, bytes):
-            schema = schema.decode()
-        if schema != SCHEMA:
-            raise UserError(f"{self.path}: not a STARS store (schema {schema!r}, expected {SCHEMA!r})")
-        version = h5.attrs.get("schema_version")
-        if version is None or int(version) != SCHEMA_VERSION:
-            raise UserError(f"{self.path}: store schema version {version}, this build reads version {SCHEMA_VERSION}")
+        """Read the per-window index and check the layout (:func:`stars.store_check.load_index`)."""
+        load_index(self, h5)
+
+    # -- values
+    def check_values(self) -> list:
+        """Every stored value against the dataset info (a full pass over the file, in blocks):
+        a list of :class:`stars.store_check.Problem`, empty when all hold."""
+        from stars.store_check import check_values
+
         try:
-            self.info = DatasetInfo.from_json(h5.attrs["info"])
-        except (KeyError, ValueError, TypeError) as e:
-            self._fail(f"dataset info attribute unreadable ({e})")
-        self.split_rule = json.loads(h5.attrs.get("split_rule", '{"method": "given"}'))
-        self._node_names, self._graph_names, self._pair_names = _label_names(self.info)
-        w = int(h5.attrs["num_windows"])
-        win = h5["window"]
-        arr = {k: win[k][()] for k in win}
-        for k, a in arr.items():
-            want = w + 1 if k.endswith("_offset") else w
-            if a.shape[0] != want:
-                self._fail(f"window/{k} has {a.shape[0]} rows, expected {want} for {w} windows")
-        na = arr["num_agents"].astype(np.int64)
-        nt = arr["num_steps"].astype(np.int64)
-        if (na < 2).any() or (nt < 1).any():
-            self._fail("window/num_agents or num_steps out of range")
+            return check_values(self)
+        except OSError as e:
+            raise UserError(f"{self.path}: cannot read ({e})") from None
 
-        def check_offsets(key, sizes, rows, what):
-            o = arr[key].astype(np.int64)
-            if o[0] != 0 or not np.array_equal(np.diff(o), sizes):
-                bad = int(np.flatnonzero(np.diff(o) != sizes)[0]) if o[0] == 0 else 0
-                self._fail(f"window/{key} disagrees with the window sizes at window {bad}")
-            if o[-1] != rows:
-                self._fail(f"window/{key} ends at {o[-1]} but {what} has {rows} rows")
-            return o
-
-        def rows(name, tail=None):
-            if name not in h5:
-                self._fail(f"{name} is missing")
-            ds = h5[name]
-            if tail is not None and ds.shape[1:] != tail:
-                self._fail(f"{name} has shape {ds.shape}, expected [*, {', '.join(map(str, tail))}]")
-            return ds.shape[0]
-
-        n_agent_rows = rows("agent/tau")
-        self._agent_off = check_offsets("agent_offset", na, n_agent_rows, "agent/tau")
-        self._step_off = check_offsets("step_offset", na * nt, rows("step/tracks", (3,)), "step/tracks")
-        if rows("step/valid") != self._step_off[-1]:
-            self._fail("step/valid and step/tracks have different lengths")
-        self._wall_off = check_offsets("wall_offset", np.diff(arr["wall_offset"].astype(np.int64)),
-                                       rows("walls", (4,)), "walls")
-        self._meta_off = check_offsets("meta_offset", np.diff(arr["meta_offset"].astype(np.int64)),
-                                       rows("meta"), "meta")
-        if self.info.node_attr_dim:
-            if rows("agent/node_attrs", (self.info.node_attr_dim,)) != n_agent_rows:
-                self._fail("agent/node_attrs and agent/tau have different lengths")
-        if self._node_names:
-            if rows("agent/node_labels", (len(self._node_names),)) != n_agent_rows:
-                self._fail("agent/node_labels and agent/tau have different lengths")
-            self._has_node = arr["has_node_labels"].reshape(w, len(self._node_names))
-        if self._pair_names:
-            self._pair_off = check_offsets("pair_offset", na * na, rows("pair/labels", (len(self._pair_names),)),
-                                           "pair/labels")
-            self._has_pair = arr["has_pair_labels"].reshape(w, len(self._pair_names))
-        if self._graph_names:
-            self._graph_labels = arr["graph_labels"].reshape(w, len(self._graph_names)).astype(np.int64)
-            self._has_graph = arr["has_graph_labels"].reshape(w, len(self._graph_names))
-        try:
-            self._group_names = json.loads(bytes(h5["groups"][()]).decode())
-        except (KeyError, ValueError, UnicodeDecodeError) as e:
-            self._fail(f"groups unreadable ({e})")
-        g = arr["group"].astype(np.int64)
-        if g.size and (g.min() < 0 or g.max() >= len(self._group_names)):
-            self._fail("window/group points outside the group table")
-        s = arr["split"]
-        if s.size and s.max() >= len(SPLITS):
-            self._fail("window/split holds a code other than train/val/test")
-        self._group_idx = g
-        self._split_codes = s.astype(np.int64)
-        self.num_agents = na
-        self.num_steps = nt
-        self.rates = arr["rate"].astype(np.float64)
-        self.t0s = arr["t0"].astype(np.float64)
-        self._len = w
+    def validate(self) -> Store:
+        """Refuse a store holding values its dataset info does not allow (a :class:`UserError`
+        naming the file, the dataset and the first bad entry); returns ``self``."""
+        problems = self.check_values()
+        if problems:
+            more = f"; {len(problems) - 1} more kinds (see `stars info {self.path}`)" if len(problems) > 1 else ""
+            raise UserError(f"{self.path}: invalid store: {problems[0]}{more}")
+        return self
 
     # -- whole-store arrays (cheap: held in memory)
     def __len__(self) -> int:
@@ -615,6 +601,8 @@ class Store:
             return self._read(i)
         except OSError as e:
             raise UserError(f"{self.path}: cannot read window {i} ({e})") from None
+        except ValueError as e:  # metadata that is not JSON (UnicodeDecodeError, JSONDecodeError)
+            raise UserError(f"{self.path}: corrupt store: window {i}: meta unreadable ({e})") from None
 
     def _read(self, i: int) -> Scenario:
         rows = self._rows
@@ -662,6 +650,23 @@ def open_store(path: str | os.PathLike) -> Store:
 
 # --------------------------------------------------------------------------- merging
 
+def info_difference(a: DatasetInfo, b: DatasetInfo) -> str:
+    """The first field in which two dataset infos differ, with both values (for messages)."""
+    da, db = json.loads(a.to_json()), json.loads(b.to_json())
+    for key in da:
+        x, y = da[key], db.get(key)
+        if x == y:
+            continue
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y)):
+                if x.get(k) != y.get(k):
+                    def show(d, k=k):
+                        return json.dumps(d[k]) if k in d else "absent"
+                    return f"{key}[{k!r}]: {show(x)} vs {show(y)}"
+        return f"{key}: {json.dumps(x)} vs {json.dumps(y)}"
+    return "dataset info differs"
+
+
 def merge_stores(paths: Sequence[str | os.PathLike], out: str | os.PathLike, resplit: bool | None = None,
                  split_fractions=None, seed: int | None = None, split_method: str | None = None,
                  progress: bool = False) -> Path:
@@ -677,13 +682,19 @@ def merge_stores(paths: Sequence[str | os.PathLike], out: str | os.PathLike, res
     """
     if not paths:
         raise UserError("merge: no input stores given")
-    stores = [Store(p) for p in paths]
+    if seed is not None:
+        check_seed(seed, "split seed")
+    stores: list[Store] = []
     try:
+        for p in paths:
+            stores.append(Store(p))
         info = stores[0].info
         for st in stores[1:]:
             if st.info.to_json() != info.to_json():
-                raise UserError(f"{st.path}: dataset info differs from {stores[0].path} "
-                                f"({st.info.name!r} vs {info.name!r}); only shards of one dataset merge")
+                raise UserError(f"{st.path}: not the dataset of {stores[0].path} "
+                                f"({info_difference(st.info, info)}); only stores of one dataset merge")
+        for st in stores:  # before anything is written: a merge must not launder bad values
+            st.validate()
         rules = [st.split_rule for st in stores]
         asked = resplit or split_fractions is not None or seed is not None or split_method is not None
         kw = {}
