@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from stars.errors import UserError
-from stars.io import atomic_path
+from stars.io import atomic_h5
 
 
 @dataclass
@@ -101,6 +101,7 @@ def _iterate(run, store_path, batch_size: int, split, progress: bool, allow_tran
     run = _loaded(run)
     model, cfg, scaler = run[0], run[1], run[2]
     with Store(store_path) as store:
+        store.validate()
         notes.extend(check_compatible(run, store, allow_transfer))
         # the windows as the model was fitted on them (Ho resampled, scaled), in store order
         data = Loader.for_config(WindowDataset.for_config(store, cfg, split, scaler=scaler), cfg,
@@ -173,11 +174,9 @@ def encode_pairs(run_dir_or_loaded, store_path, batch_size: int = 64, split: str
 
 
 def write_latents(path, lat: Latents, attrs: dict) -> Path:
-    """Write ``lat`` to an HDF5 file atomically."""
-    import h5py
-
+    """Write ``lat`` to an HDF5 file atomically (a full disk: one ``OSError`` naming ``path``)."""
     path = Path(path)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+    with atomic_h5(path) as f:
         for k in ("mu", "window", "node", "tau"):
             f.create_dataset(k, data=getattr(lat, k), compression="gzip")
         if lat.pairs is not None:

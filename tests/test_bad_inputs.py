@@ -234,7 +234,7 @@ ROWS = [
     ("encode-out-is-a-folder", lambda c: _encode(c, c.folder), r"a-folder: is a folder"),
     ("view-out-is-a-folder", lambda c: _view(c, c.folder + ".rrd"), r"a-folder\.rrd: is a folder", VIEWER),
     ("merge-out-is-a-folder", lambda c: _merge(c, c.folder), r"a-folder: is a folder"),
-    ("pretrain-out-is-a-file", lambda c: _pretrain(c, c.file), r"a-file: File exists"),
+    ("pretrain-out-is-a-file", lambda c: _pretrain(c, c.file), r"a-file: exists and is not a folder"),
     ("generate-under-proc", lambda c: _generate("/proc/self/stars/x.h5"), r"/proc/self/stars(/x\.h5)?: No such file"),
     ("info-of-a-proc-file", lambda c: ["info", "/proc/self/status"], r"/proc/self/status: not a readable HDF5 file"),
     # RLIMIT_FSIZE fails a write as a full disk does; HDF5 used to print ~180 lines from object

@@ -20,7 +20,7 @@ def open_stores(paths) -> list:
         raise UserError("--data: give at least one store")
     stores, names = [], set()
     for p in paths:
-        s = Store(p)
+        s = Store(p).validate()  # a full pass: NaN tracks or bad codes must not train silently
         if len(s) == 0:
             raise UserError(f"{p}: the store holds no windows")
         if s.info.name in names:
