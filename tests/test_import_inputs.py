@@ -178,3 +178,43 @@ def test_real_data_folder_defaults_to_the_shared_data_on_the_command_line(tmp_pa
     rc, out, err = run(capsys, "import", "eth-ucy", "--out", tmp_path / "o.h5", "--no-labels")
     assert rc == 0, err
     assert str(data / "crowds_zara02.txt") in out
+
+
+# --------------------------------------------------------------------------- numeric options (issue 16 item 7)
+
+
+INPUTS = __import__("pathlib").Path(__file__).parent / "fixtures" / "pipeline" / "inputs"
+BAD_NUMBERS = [
+    (fmt, option, value, why)
+    for fmt in ("csv", "navwareset", "eth-ucy")
+    for option, value, why in (("--window", "-2", "must be a positive number of seconds"),
+                               ("--window", "0", "must be a positive number of seconds"),
+                               ("--window", "nan", "must be a positive number of seconds"),
+                               ("--rate", "0", "must be a positive number of Hz"),
+                               ("--rate", "inf", "must be a positive number of Hz"),
+                               ("--stride", "nan", "must be a positive number of seconds"),
+                               ("--stride", "-1", "must be a positive number of seconds"),
+                               ("--rate", "0.1", "a window needs at least 2"))
+] + [("csv", "--max-gap", v, "--max-gap: must be a positive number of seconds") for v in ("0", "-1", "nan")] \
+  + [("csv", "--k", v, "--k: must be an integer of at least 1") for v in ("0", "-3")] \
+  + [("eth-ucy", "--k", "0", "--k: must be an integer of at least 1"),
+     ("eth-ucy", "--max-windows", "-3", "--max-windows: must be a non-negative integer, got -3")]
+
+
+@pytest.mark.parametrize("fmt, option, value, why", BAD_NUMBERS)
+def test_bad_numeric_options_are_one_line_errors(tmp_path, capsys, fmt, option, value, why):
+    src = {"csv": INPUTS / "crowd.csv", "navwareset": INPUTS / "navwareset", "eth-ucy": INPUTS / "eth_ucy"}[fmt]
+    rc, _, err = run(capsys, "import", fmt, src, "--out", tmp_path / "o.h5", f"{option}={value}")
+    line = one_line_error(err)
+    assert rc == 2 and why in line and (option in line or option == "--rate"), line
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("fmt", ["navwareset", "eth-ucy"])
+def test_a_padded_window_over_the_budget_is_one_line(tmp_path, capsys, fmt):
+    # a recording shorter than the window gives one padded window of T steps: 1e9 s would be
+    # 5e9 steps per agent; refused by the agent-step budget instead of a numpy MemoryError
+    src = INPUTS / ("navwareset" if fmt == "navwareset" else "eth_ucy")
+    rc, _, err = run(capsys, "import", fmt, src, "--out", tmp_path / "o.h5", "--window", "1e9")
+    assert rc == 2 and "over the budget of 1e+07; use a shorter --window" in one_line_error(err)
+    assert list(tmp_path.iterdir()) == []

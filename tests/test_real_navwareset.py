@@ -399,3 +399,22 @@ def test_cli_on_two_real_scenes(tmp_path, capsys):
     obs = np.concatenate([s.node_labels["observed"][1:] for s in scen])
     assert (obs >= 0).mean() > 0.5                                   # the labeller read most people
     assert all((s.node_labels["observed"][0] == -1) for s in scen)  # never the robot
+
+
+@needs_data
+def test_shipped_default_stratification_equals_the_old_per_pair_rule(shipped):
+    """The one stratification path (stars.splits) gives the shipped data the splits of the
+    importer's former per-(scenario, behaviour) loop, for a few seeds and fractions."""
+    from stars.splits import Stratifier, resolve_labels
+    from stars.store import assign_splits
+
+    info, scen, _ = shipped
+    groups = np.array([s.group for s in scen])
+    keys = np.array([str((s.graph_labels["scenario"], s.graph_labels["behaviour"])) for s in scen])
+    labels = resolve_labels(info, nv.STRATIFY_DEFAULT, nv.STRATIFY_ALIASES)
+    for seed, fractions in ((0, (0.8, 0.1, 0.1)), (3, (0.8, 0.1, 0.1)), (7, (0.6, 0.2, 0.2))):
+        old = np.empty(len(scen), dtype="<U5")
+        for k in sorted(set(keys.tolist())):
+            m = keys == k
+            old[m] = assign_splits(groups[m], fractions=fractions, seed=seed)
+        assert Stratifier(info, labels, fractions, seed).splits_of(scen).tolist() == old.tolist()

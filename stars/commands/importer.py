@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 
 from stars.errors import UserError
 
@@ -51,12 +52,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             p.set_defaults(_import_run=module.run, _import_why=None)
 
 
+POSITIVE = {"window": "seconds", "rate": "Hz", "stride": "seconds", "max_gap": "seconds"}
+"""Numeric options that must be a finite positive number (``None``: the option's default rule)."""
+AT_LEAST = {"k": 1, "max_windows": 0, "seed": 0, "split_seed": 0}
+"""Integer options and their least value (``--max-windows 0`` keeps every window)."""
+
+
+def check_numbers(args) -> None:
+    """One line naming the option for a negative, zero, NaN or infinite value, before anything
+    is read or written (numpy would otherwise fail later with a traceback)."""
+    for name, unit in POSITIVE.items():
+        v = getattr(args, name, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UserError(f"--{name.replace('_', '-')}: must be a positive number of {unit}, got {v}")
+    for name, least in AT_LEAST.items():
+        v = getattr(args, name, None)
+        if v is not None and v < least:
+            what = "a non-negative integer" if least == 0 else f"an integer of at least {least}"
+            raise UserError(f"--{name.replace('_', '-')}: must be {what}, got {v}")
+    window, rate = getattr(args, "window", None), getattr(args, "rate", None)
+    if window is not None and rate is not None and round(window * rate) < 2:
+        raise UserError(f"--window {window:g} at --rate {rate:g} Hz is {round(window * rate)} step(s); "
+                        f"a window needs at least 2")
+
+
 def run(args) -> int:
     if args._import_run is None:
         raise UserError(f"format {args.format!r} is not available in this build ({args._import_why})")
-    for option in ("seed", "split_seed"):  # numpy refuses negative seeds with a traceback
-        if getattr(args, option, 0) < 0:
-            raise UserError(f"--{option.replace('_', '-')}: must be a non-negative integer, got {getattr(args, option)}")
+    check_numbers(args)
     default = getattr(args, "_default_data", None)
     if default is not None and getattr(args, "dir", None) is None:
         from stars.commands.datadir import resolve

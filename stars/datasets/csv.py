@@ -305,11 +305,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split-seed", type=int, default=0, help="seed of the split by group")
     parser.add_argument("--split-method", choices=("exact", "hash"), default="exact",
                         help="exact: seeded permutation of groups; hash: per-group hash")
+    parser.add_argument("--stratify", default=None, metavar="LABEL",
+                        help="split the groups of each class of LABEL separately (graph_<name> or label_<name>, "
+                             "or the bare name; several graph labels joined by commas), so that val and test "
+                             "hold every class with at least 3 groups (default: no stratification)")
     parser.add_argument("--skip-empty-groups", action="store_true",
                         help="leave out groups that give no window instead of failing (they are named)")
 
 
 def run(args) -> int:
+    from stars.splits import Stratifier, resolve_labels, warn_split_gaps
     from stars.store import Store, parse_fractions, write_store
 
     types = tuple(s.strip() for s in args.agent_types.split(",") if s.strip())
@@ -324,16 +329,28 @@ def run(args) -> int:
     for note in notes[:]:  # what is known before writing
         print(note, file=sys.stderr)
     del notes[:]
+    fractions = parse_fractions(args.split, "--split")
+    stratify = resolve_labels(info, args.stratify, csv=True)
+    if stratify and split_by_group is not None:
+        raise UserError(f"--stratify: {args.file} gives its own splits (column 'split'); drop one of the two")
+    if stratify and args.split_method != "exact":
+        raise UserError(f"--stratify: needs --split-method exact (got {args.split_method!r}: a per-group hash "
+                        f"cannot balance classes)")
     if split_by_group is not None:
         out = write_store(args.out, info, windows, splits=lambda groups: [split_by_group[g] for g in groups],
                           progress=True)
+    elif stratify:
+        strat = Stratifier(info, stratify, fractions, args.split_seed)
+        out = write_store(args.out, info, strat.watch(windows), splits=strat.splits, progress=True)
     else:
-        out = write_store(args.out, info, windows, split_fractions=parse_fractions(args.split, "--split"),
+        out = write_store(args.out, info, windows, split_fractions=fractions,
                           seed=args.split_seed, split_method=args.split_method, progress=True)
     for note in notes:
         print(note, file=sys.stderr)
     with Store(out) as st:
         counts = {s: int((st.splits == s).sum()) for s in ("train", "val", "test")}
         print(f"wrote {len(st)} windows ({len(st.group_names)} groups; train {counts['train']}, "
-              f"val {counts['val']}, test {counts['test']}) of {info.name!r} to {out}")
+              f"val {counts['val']}, test {counts['test']}{'; stratified by ' + args.stratify if stratify else ''}) "
+              f"of {info.name!r} to {out}")
+    warn_split_gaps(out, stratify, fractions, csv=True, hints=split_by_group is None)
     return 0

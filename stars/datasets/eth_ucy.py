@@ -339,7 +339,8 @@ def pair_items(scenarios, name: str = SAME_GROUP) -> dict[str, np.ndarray]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="")
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="",
+                                  stratify_help="observed, same_group; ")
     parser.add_argument("--ego", choices=EGO_POLICIES, default="each",
                         help="who takes the robot slot: each person seen throughout the window in "
                              "turn (default), the most central, or a seeded random one per window")
@@ -355,12 +356,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from stars.splits import resolve_labels, warn_split_gaps
+
+    stratify = resolve_labels(info_for(5.0, 2, {}), args.stratify)
     scenes = [s.strip() for s in args.scenes.split(",")] if args.scenes else None
     info, scenarios, report = load(
         args.dir, rate=args.rate, window=args.window, stride=args.stride, ego=args.ego, k=args.k,
         seed=args.seed, max_windows=args.max_windows or None, copy=args.copy,
         labels=not args.no_labels, scenes=scenes, progress=True)
-    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split,
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, stratify=stratify,
                             why_empty=f"no window of {args.window:g} s has an ego seen at every step with "
                                       f"another person; try a shorter --window")
     counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
@@ -368,7 +372,8 @@ def run(args) -> int:
         print(f"read {c} {p}")
     print(f"wrote {len(scenarios)} of {report['candidates']} candidate windows "
           f"({info.window_steps} steps at {info.rate:g} Hz, ego={args.ego}, k={args.k}) to {args.out} "
-          f"(splits by scene: {counts})")
+          f"(splits by scene{', stratify=' + args.stratify if stratify else ''}: {counts})")
+    warn_split_gaps(args.out, stratify, args.split)
     return 0
 
 

@@ -66,6 +66,12 @@ TYPES = (ROBOT, HUMAN)
 """Agent types of the dataset."""
 NAME = re.compile(r"track_scene(\d+)_(col(\d+)|all)_from_(\d+)_to_(\d+)\.csv$")
 
+STRATIFY_DEFAULT = "scenario-behaviour"
+STRATIFY_ALIASES = {"scenario-behaviour": "scenario,behaviour"}
+"""``--stratify`` names of this importer: each (scenario, behaviour) pair is a class, so every
+split holds every scenario and both behaviours (the default)."""
+
+
 MAX_GAP = 0.5
 """Seconds: a longer dropout of a participant is not interpolated across (10 Hz recordings)."""
 
@@ -341,13 +347,12 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="navwareset")
+    realdata.add_common_arguments(parser, rate=5.0, window=8.0, stride=4.0, data="navwareset",
+                                  stratify=STRATIFY_DEFAULT,
+                                  stratify_help="behaviour, scenario, robot_model, observed; "
+                                                "scenario-behaviour = scenario,behaviour; ")
     parser.add_argument("--scenes", type=str, default=None,
                         help="comma-separated scene numbers to import (default: all)")
-    parser.add_argument("--stratify", choices=("scenario-behaviour", "none"), default="scenario-behaviour",
-                        help="split the scenes of each (scenario, behaviour) pair separately, so "
-                             "every split holds every scenario and both behaviours (default), or "
-                             "split all scenes at once")
     parser.add_argument("--check", action="store_true",
                         help="also compare the robot metrics with the published table "
                              "(NavWareSet_Quantitative_Analysis_Results.csv in DIR)")
@@ -363,13 +368,13 @@ def _parse_scenes(text: str | None) -> list[int] | None:
 
 
 def run(args) -> int:
+    from stars.splits import resolve_labels, warn_split_gaps
+
+    stratify = resolve_labels(info_for(5.0, 2), args.stratify, STRATIFY_ALIASES)
     info, scenarios, report = load(args.dir, rate=args.rate, window=args.window, stride=args.stride,
                                    labels=not args.no_labels, scenes=_parse_scenes(args.scenes),
                                    progress=True)
-    strata = None
-    if args.stratify == "scenario-behaviour":
-        strata = [(s.graph_labels["scenario"], s.graph_labels["behaviour"]) for s in scenarios]
-    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, strata=strata,
+    splits = realdata.write(args.out, info, scenarios, seed=args.seed, fractions=args.split, stratify=stratify,
                             why_empty=f"no track of {args.dir} has two agents seen together")
     counts = {s: int((splits == s).sum()) for s in ("train", "val", "test")}
     print(f"read {report['files']} files ({report['format1']} per participant, {report['format2']} 'all'); "
@@ -380,6 +385,7 @@ def run(args) -> int:
               for sp in ("train", "val", "test")}
     print(f"wrote {len(scenarios)} windows ({info.window_steps} steps at {info.rate:g} Hz) to {args.out} "
           f"(splits by scene, stratify={args.stratify}: windows {counts}, scenes {scenes})")
+    warn_split_gaps(args.out, stratify, args.split)
     if args.check:
         published = Path(args.dir) / "NavWareSet_Quantitative_Analysis_Results.csv"
         if not published.is_file():

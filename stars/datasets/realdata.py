@@ -150,12 +150,12 @@ def observed_labels(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rat
 
 
 def write(out: Path, info, scenarios: list, seed: int, fractions=(0.8, 0.1, 0.1),
-          strata: list | None = None, why_empty: str = "") -> np.ndarray:
+          stratify: Sequence = (), why_empty: str = "") -> np.ndarray:
     """Write ``scenarios`` to the store ``out`` with splits assigned by ``Scenario.group``.
 
-    With ``strata`` (one key per window, constant within a group), the groups of each stratum
-    are split separately (``stars.store.assign_splits`` per stratum, seeded), so every split
-    holds groups of every stratum that has at least three groups.
+    ``stratify``: the labels (:func:`stars.splits.resolve_labels`) whose classes are
+    stratified (:func:`stars.splits.stratified_group_splits`, seeded); empty: one
+    ``stars.store.assign_splits`` over all groups.
 
     Returns the split of every window (``"train"``/``"val"``/``"test"``). ``why_empty``: the
     reason given when there is no window.
@@ -164,15 +164,12 @@ def write(out: Path, info, scenarios: list, seed: int, fractions=(0.8, 0.1, 0.1)
 
     if not scenarios:
         raise UserError(f"{out}: no window to write ({why_empty or 'check the input folder and the window length'})")
-    groups = np.array([s.group for s in scenarios])
-    if strata is None:
-        splits = np.asarray(assign_splits(groups, fractions=tuple(fractions), seed=seed))
+    if stratify:
+        from stars.splits import Stratifier
+
+        splits = Stratifier(info, stratify, fractions, seed).splits_of(scenarios)
     else:
-        keys = np.array([str(k) for k in strata])
-        splits = np.empty(len(groups), dtype="<U5")
-        for k in sorted(set(keys.tolist())):
-            m = keys == k
-            splits[m] = assign_splits(groups[m], fractions=tuple(fractions), seed=seed)
+        splits = np.asarray(assign_splits([s.group for s in scenarios], fractions=tuple(fractions), seed=seed))
     write_store(out, info, scenarios, splits=splits)
     return splits
 
@@ -188,9 +185,11 @@ def split_fractions(text: str) -> tuple[float, float, float]:
     return f
 
 
-def add_common_arguments(parser, rate: float, window: float, stride: float, data: str) -> None:
+def add_common_arguments(parser, rate: float, window: float, stride: float, data: str,
+                         stratify: str = "none", stratify_help: str = "") -> None:
     """Options every real-data importer shares; ``data`` names the default folder under the
-    shared data's ``real/`` (resolved by the command line, ``stars.commands.datadir``)."""
+    shared data's ``real/`` (resolved by the command line, ``stars.commands.datadir``);
+    ``stratify`` the default of ``--stratify`` (``stratify_help`` names its choices)."""
     where = f"real/{data}" if data else "real/"
     parser.add_argument("dir", type=Path, nargs="?", default=None,
                         help=f"folder of the recordings (default: {where} of the shared data: $STARS_DATA_DIR "
@@ -207,5 +206,9 @@ def add_common_arguments(parser, rate: float, window: float, stride: float, data
     parser.add_argument("--split", type=split_fractions, default=(0.8, 0.1, 0.1),
                         metavar="TRAIN,VAL,TEST",
                         help="train,val,test fractions of the scenes (default 0.8,0.1,0.1)")
+    parser.add_argument("--stratify", default=stratify, metavar="LABEL",
+                        help=f"split the scenes of each class of LABEL separately, so that val and test hold "
+                             f"every class with at least 3 scenes ({stratify_help}several graph labels "
+                             f"joined by commas; 'none': one split of all scenes; default {stratify})")
     parser.add_argument("--no-labels", action="store_true",
                         help="skip the observed-action labeller (node label 'observed' = -1)")

@@ -151,7 +151,8 @@ class _Dense:
     """``[n, T]`` table row carried at each valid step (-1 elsewhere)."""
 
 
-def _dense(g: Grid, start: int, t: int, keep_absent: bool) -> _Dense:
+def _dense(g: Grid, start: int, t: int, keep_absent: bool, budget: int = MAX_GRID_STEPS,
+           where: str = "") -> _Dense:
     if keep_absent:
         sel = np.arange(g.rec.ids.size)
     else:
@@ -162,6 +163,9 @@ def _dense(g: Grid, start: int, t: int, keep_absent: bool) -> _Dense:
     if not keep_absent:
         sel, lo, cnt = sel[cnt > 0], lo[cnt > 0], cnt[cnt > 0]
     n = sel.size
+    if n * t > budget:  # a padded window is T steps long whatever the recording's length
+        raise UserError(f"{where}a window of {t} steps with {n} agents would need {n * t:.3g} agent-steps, over "
+                        f"the budget of {budget:.3g}; use a shorter --window or a lower --rate")
     idx = np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(int(cnt.sum()))
     r, c = np.repeat(np.arange(n), cnt), g.step[idx] - start
     xyh = np.zeros((n, t, 3))
@@ -273,8 +277,10 @@ class _Cutter:
         if self.spec.ego is not None and ego_rank is None:
             return
         robot = self.table.robot_code
+        src = self.table.recordings[r]
+        where = f"{src.source}: group {src.group!r}: "
         for start in _starts(g, self.spec):
-            d = _dense(g, int(start), self.t, self.spec.keep_absent)
+            d = _dense(g, int(start), self.t, self.spec.keep_absent, self.spec.max_grid_steps, where)
             xy = _stored_xy(d)
             for e in _egos(d, xy, self.spec, ego_rank, (r, int(start))):
                 pick = _nodes(d, xy, e, self.spec, g.rec.agent_tau, robot)
