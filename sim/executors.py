@@ -233,10 +233,10 @@ def generate_sharded(out, executor, shards: int | None = None, **settings) -> Pa
             paths: list[Path | None] = [None] * len(ranges)
             parts = [None] * len(ranges)
             if settings.get("progress", True):
-                from tqdm import tqdm
+                from stars.progress import progress as progress_bar
 
-                bar = tqdm(total=b - a, desc=f"generating {out.name} in {len(ranges)} shards",
-                           unit="window", leave=False)
+                bar = progress_bar(total=b - a, desc=f"generating {out.name} in {len(ranges)} shards",
+                                   unit="window")
             for k, (blob, summary) in executor.map_unordered(task, ranges):
                 parts[k] = summary
                 if blob is not None:  # each shard goes to disk as it arrives

@@ -284,9 +284,9 @@ def write_store(
 
         it = scenarios
         if progress:
-            from tqdm import tqdm
+            from stars.progress import progress as progress_bar
 
-            it = tqdm(scenarios, total=total, desc=f"writing {path.name}", unit="window", leave=False)
+            it = progress_bar(scenarios, total=total, desc=f"writing {path.name}", unit="window")
         w = -1
         for w, sc in enumerate(it):
             if validate:

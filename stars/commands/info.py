@@ -99,6 +99,10 @@ def inspect(path) -> tuple[str, list]:
             lines.append(f"  {s:<7} {int(m.sum()):>7}  {len(set(groups[m].tolist())):>6}")
         rule = st.split_rule
         lines.append(f"  rule    {json.dumps(rule, sort_keys=True)}")
+        if not problems:  # a split lacking a class of a label (stars.splits)
+            from stars.splits import split_class_report
+
+            lines.extend(f"  warning: {w}" for w in split_class_report(st))
         for name in sorted(info.node_label_vocabs):
             lines.append(f"node label {name!r}: {_distribution(st.node_label_array(name), info.node_label_vocabs[name])}")
         for name in sorted(info.graph_label_vocabs):

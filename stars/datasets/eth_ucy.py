@@ -304,9 +304,9 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
     stats: dict = {}
     it = cut_windows(to_table(loaded), spec, stats)
     if progress:
-        from tqdm import tqdm
+        from stars.progress import progress as progress_bar
 
-        it = tqdm(it, desc="eth-ucy", unit="window", file=sys.stderr)
+        it = progress_bar(it, desc="eth-ucy", unit="window")
     out = []
     for w in it:
         sc, s = loaded[w.recording], w.scenario

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import csv
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -326,9 +325,9 @@ def load(root: Path, rate: float = 5.0, window: float = 8.0, stride: float = 4.0
     out: list[Scenario] = []
     it = cut_windows(to_table(kept, table, root), spec)
     if progress:
-        from tqdm import tqdm
+        from stars.progress import progress as progress_bar
 
-        it = tqdm(it, desc="navwareset", unit="window", file=sys.stderr)
+        it = progress_bar(it, desc="navwareset", unit="window")
     for w in it:
         tr, sc = kept[w.recording], w.scenario
         sc.node_labels = {NODE_LABEL_OBSERVED: realdata.observed_labels(sc.tracks, sc.valid, 0, rate) if labels
