@@ -19,6 +19,12 @@ from stars.errors import UserError
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="a STARS store (.h5)")
+    parser.add_argument("--certificate", action="store_true",
+                        help="also print the context certificate of every node task: macro F1 of a local "
+                             "probe (own track and the two robot edges) against a whole-graph probe "
+                             "(docs/labels.md; seconds per thousand windows) (default: off)")
+    parser.add_argument("--certificate-windows", type=int, default=3000,
+                        help="windows (a seeded subset) the certificate reads (default: %(default)s)")
 
 
 def _bar(count: int, most: int, width: int = 30) -> str:
@@ -120,9 +126,18 @@ def inspect(path) -> tuple[str, list]:
 
 
 def run(args) -> int:
+    if args.certificate_windows < 1:
+        raise UserError(f"--certificate-windows: expected a positive number, got {args.certificate_windows}")
     text, problems = inspect(args.file)
     print(text)
     if problems:
         more = f"; {len(problems) - 1} more kinds listed above" if len(problems) > 1 else ""
         raise UserError(f"{args.file}: invalid values: {problems[0]}{more}")
+    if args.certificate:
+        # the wiring layer may reach evaluation/ (docs/architecture.md, layers)
+        from evaluation.certificate import certificate, format_table
+
+        rows = certificate(args.file, max_windows=args.certificate_windows, seed=0)
+        print("context certificate (gap = whole - local: how much each node task needs context)")
+        print(format_table(rows) if rows else "  no node task with labelled pedestrians")
     return 0
