@@ -4,9 +4,10 @@ A verb that writes a folder (``evaluate --out``, ``quickstart --out``, ``tune --
 marker file in it, ``.stars-written.json``, naming each top-level entry (file or folder) that
 stars wrote there and which writer wrote it. The rules:
 
-- a missing or empty folder, or one whose entries the marker lists (stars wrote them all), is
+- a missing or empty folder, or one whose entries the marker lists under this writer, is
   written without ado;
-- any other folder is refused (:class:`UserError`) unless ``force``; with ``force`` the verb
+- any other folder (files stars did not write, or another verb's output such as a run folder
+  of ``pretrain``) is refused (:class:`UserError`) unless ``force``; with ``force`` the verb
   writes beside what is there;
 - with or without ``force``, nothing that the marker does not list under the same writer is
   deleted or overwritten: an entry of the same name that is not the writer's is refused;
@@ -95,11 +96,16 @@ class OutDir:
             raise UserError(f"{p}: cannot read the folder ({e.strerror})") from None
         marker = read_marker(p)
         foreign = [n for n in present if n not in marker]
+        others = [n for n in present if n in marker and marker[n] != self.writer]
         if foreign and not self.force:
             what = f"{len(foreign)} entries" if len(foreign) > 1 else "an entry"
             raise UserError(f"{p}: the folder holds {what} stars did not write ({foreign[0]!r}"
                             f"{', ...' if len(foreign) > 1 else ''}); choose another --out, or pass --force "
                             "to write beside them (nothing of theirs is deleted or overwritten)")
+        if others and not self.force:  # e.g. a run folder: pretrain's files, not this verb's
+            raise UserError(f"{p}: the folder holds the output of `stars {marker[others[0]]}` ({others[0]!r}"
+                            f"{', ...' if len(others) > 1 else ''}); choose another --out, or pass --force "
+                            "to write beside it (nothing of it is deleted or overwritten)")
         own = [n for n in present if marker.get(n) == self.writer]
         if own and self.keep_own and not self.force:
             raise UserError(f"{p}: holds the output of an earlier `stars {self.writer}` ({', '.join(own)}); "

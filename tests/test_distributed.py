@@ -202,7 +202,7 @@ class Launch:
         self.out, self.a, self.b, self.ranks, self.stdout = out, a, b, ranks, stdout
 
 
-RUN_FILES = ["checkpoints/best.pt", "checkpoints/last.pt", "config.json", "metrics.jsonl", "run.json",
+RUN_FILES = [".stars-written.json", "checkpoints/best.pt", "checkpoints/last.pt", "config.json", "metrics.jsonl", "run.json",
              "scaler.json"]
 
 

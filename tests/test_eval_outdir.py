@@ -60,21 +60,25 @@ def test_out_at_a_run_or_data_folder_keeps_every_file(toy, which, capsys):
     # refused without --force: one line, nothing written
     assert _evaluate(store, run, target) == 2
     err = capsys.readouterr().err
-    assert "stars did not write" in err and "--force" in err and "Traceback" not in err
+    # a data folder holds the user's files; a run folder pretrain's (listed in its marker)
+    why = "stars did not write" if which == "data" else "the output of `stars pretrain`"
+    assert why in err and "--force" in err and "Traceback" not in err
     assert err.count("\n") == 1 and snapshot(target) == before
     # with --force the report goes beside them; every file of theirs is unchanged
     assert _evaluate(store, run, target, "--force") == 0
     after = snapshot(target)
-    assert {k: v for k, v in after.items() if k in before} == before
+    assert {k: v for k, v in after.items() if k in before and k != MARKER} == \
+        {k: v for k, v in before.items() if k != MARKER}  # the marker gains the report's entries
     added = {k.split(os.sep)[0] for k in set(after) - set(before)}
-    assert added == {"report.md", "results.csv", "results.json", "plots", MARKER}
-    assert set(read_marker(target)) == added - {MARKER}
+    assert added - {MARKER} == {"report.md", "results.csv", "results.json", "plots"}
+    assert {n for n, w in read_marker(target).items() if w == "evaluate"} == added - {MARKER}
     # a second report (other numbers) replaces the first, and still nothing else
     first = (target / "results.csv").read_bytes()
     assert _evaluate(store, run, target, "--force", seeds="2") == 0
     assert (target / "results.csv").read_bytes() != first
     again = snapshot(target)
-    assert {k: v for k, v in again.items() if k in before} == before
+    assert {k: v for k, v in again.items() if k in before and k != MARKER} == \
+        {k: v for k, v in before.items() if k != MARKER}
     assert {k.split(os.sep)[0] for k in set(again) - set(before)} == added
 
 
