@@ -71,10 +71,20 @@ class StarsConfig:
     """Per relation type ``"src->dst"`` edge-MSE weight (lambda_rho); missing types weigh 1."""
     beta_max: float = 0.9
     """Final KL weight."""
+    objective: str = "mean"
+    """``"paper"``: Eq. 5 as written (per-pair / per-node MSEs and the full KL summed, per graph); ``"mean"``: masked means (docs/model.md)."""
     kl_reduction: str = "mean"
-    """KL per node: ``"mean"`` over latent dimensions or ``"sum"`` (not stated; see docs/model.md)."""
+    """``objective="mean"`` only: KL per node ``"mean"`` over latent dimensions or ``"sum"`` (the paper objective always sums)."""
     kl_warmup_epochs: int = 25
     """Epochs over which beta rises linearly from 0 to beta_max."""
+
+    # ---- input scaling (stars.graph.EdgeScaler) ------------------------------------------
+    edge_scaler: str = "standard"
+    """Edge-feature scaling: ``"standard"`` (the paper), ``"asinh"`` or ``"clip"`` on the delta channels (docs/graph.md)."""
+    edge_scaler_per_dataset: bool = False
+    """Fit one edge scaler per dataset (the paper) rather than one over all training datasets."""
+    edge_clip_quantile: float = 0.01
+    """``edge_scaler="clip"``: each delta channel is clipped to its [q, 1 - q] quantiles."""
 
     # ---- optimisation --------------------------------------------------------------------
     batch_size: int = 32
@@ -121,6 +131,13 @@ class StarsConfig:
             raise UserError(f"config {self.name!r}: patch must be >= 1, got {self.patch}")
         if self.kl_reduction not in ("mean", "sum"):
             raise UserError(f"config {self.name!r}: kl_reduction must be 'mean' or 'sum', got {self.kl_reduction!r}")
+        if self.objective not in ("paper", "mean"):
+            raise UserError(f"config {self.name!r}: objective must be 'paper' or 'mean', got {self.objective!r}")
+        if self.edge_scaler not in ("standard", "asinh", "clip"):
+            raise UserError(f"config {self.name!r}: edge_scaler must be 'standard', 'asinh' or 'clip', "
+                            f"got {self.edge_scaler!r}")
+        if not 0.0 < self.edge_clip_quantile < 0.5:
+            raise UserError(f"config {self.name!r}: edge_clip_quantile must be in (0, 0.5), got {self.edge_clip_quantile}")
         if self.sampler not in ("uniform", "adaptive"):
             raise UserError(f"config {self.name!r}: sampler must be 'uniform' or 'adaptive', got {self.sampler!r}")
         self.extra_node_types = tuple(self.extra_node_types)
@@ -153,6 +170,9 @@ _PAPER_COMMON = dict(
     # not a hyper-parameter: the same numbers for several times less activation memory, which
     # is what lets batch 32 of the full-width edge Transformer fit (docs/model.md, "Memory")
     edge_checkpoint=True,
+    # Eq. 5 as written: sums over pairs, nodes and latent dimensions, per graph
+    objective="paper",
+    edge_scaler_per_dataset=True,  # "features are standard-scaled" per dataset (Appendix B.1.2)
 )
 
 PRESETS: dict[str, dict] = {

@@ -210,18 +210,76 @@ def resample_to_steps(tracks: np.ndarray, valid: np.ndarray, num_steps: int) -> 
     return _interp_at(tracks, valid, pos)
 
 
+SCALER_KINDS = ("standard", "asinh", "clip")
+DELTA_CHANNELS = (4, 5, 6, 7)
+"""The temporal-delta channels, heavy tailed (docs/graph.md, "Scaling"): where robust kinds act."""
+
+# Quantiles come from a fixed histogram per channel: a zero bin for |x| < 1e-6 and 100 log-spaced
+# bins per decade of |x| from 1e-6 to 1e4 on each side (larger values fall in the last bin).
+# Counts add, so partial_fit over a stream equals one fit over the union exactly.
+_LOG_MIN, _PER_DECADE, _NB = -6, 100, 1000  # _NB: bins per sign (10 decades)
+
+
+def _bin_index(x: np.ndarray) -> np.ndarray:
+    """``x [E, C]`` float64 -> histogram bin ``[E, C]`` in ``[0, 2 _NB]``, ascending in value."""
+    with np.errstate(divide="ignore"):
+        lvl = np.floor((np.log10(np.abs(x)) - _LOG_MIN) * _PER_DECADE)
+    lvl = np.clip(np.nan_to_num(lvl, nan=-1.0, neginf=-1.0), -1, _NB - 1).astype(np.int64)
+    return np.where(lvl < 0, _NB, np.where(x > 0, _NB + 1 + lvl, _NB - 1 - lvl))
+
+
+def _bin_edges() -> np.ndarray:
+    mags = 10.0 ** (_LOG_MIN + np.arange(_NB + 1) / _PER_DECADE)
+    return np.concatenate([-mags[::-1], mags])  # 2 _NB + 2 edges; the zero bin is (-1e-6, 1e-6)
+
+
+def _quantile(counts: np.ndarray, q: float) -> float:
+    """Quantile ``q`` of one channel's histogram, linear within the bin."""
+    edges, cum = _bin_edges(), np.cumsum(counts)
+    target = q * cum[-1]
+    k = int(np.searchsorted(cum, target, side="left"))
+    below = cum[k - 1] if k else 0.0
+    frac = (target - below) / max(counts[k], 1)
+    lo, hi = (0.0, 0.0) if k == _NB else (edges[k], edges[k + 1])
+    return float(lo + frac * (hi - lo))
+
+
 @dataclass
 class EdgeScaler:
-    """Per-channel standard scaler of edge features, fitted on valid (masked) training edges.
+    """Per-channel scaler of edge features, fitted on valid (masked) training edges.
 
-    Statistics are accumulated in float64 sums so that ``partial_fit`` over a stream of
-    batches equals one ``fit`` over their union. Channels with (near) zero variance are
-    divided by 1.
+    ``kind`` (docs/graph.md, "Scaling"):
+
+    - ``"standard"`` (the paper): ``(x - mean) / std`` on every channel;
+    - ``"asinh"``: on ``channels`` (default the four deltas) ``y = asinh((x - median) / s)``,
+      ``s`` a robust scale (IQR / 1.349; where that is ~0, a wider quantile range), then ``y``
+      standardised; the other channels standard;
+    - ``"clip"``: on ``channels`` ``x`` clipped to its ``[q, 1 - q]`` quantiles
+      (``q = clip_quantile``), then standardised; the other channels standard.
+
+    Moments are float64 sums and quantiles come from a fixed per-channel histogram, so
+    ``partial_fit`` over a stream of batches equals one ``fit`` over their union. The robust
+    channels' median, scale and output moments are read off the histogram (bins 2.3% wide).
+    Channels with (near) zero variance are divided by 1.
     """
 
     count: float = 0.0
     sum: np.ndarray | None = None
     sumsq: np.ndarray | None = None
+    kind: str = "standard"
+    channels: tuple[int, ...] = DELTA_CHANNELS
+    clip_quantile: float = 0.01
+    hist: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.kind not in SCALER_KINDS:
+            raise UserError(f"edge scaler kind must be one of {', '.join(SCALER_KINDS)}, got {self.kind!r}")
+        if not 0.0 < float(self.clip_quantile) < 0.5:
+            raise UserError(f"edge scaler clip_quantile must be in (0, 0.5), got {self.clip_quantile}")
+        self.channels = tuple(sorted({int(c) for c in self.channels}))
+        if any(not 0 <= c < EDGE_DIM for c in self.channels):
+            raise UserError(f"edge scaler channels must be in 0..{EDGE_DIM - 1}, got {list(self.channels)}")
+        self._params = None
 
     def partial_fit(self, feats: np.ndarray, mask: np.ndarray) -> EdgeScaler:
         f = np.asarray(feats, dtype=np.float64)[np.asarray(mask, dtype=bool)]  # [E, 8]
@@ -231,10 +289,16 @@ class EdgeScaler:
         self.count += f.shape[0]
         self.sum += f.sum(axis=0)
         self.sumsq += np.square(f).sum(axis=0)
+        if self.kind != "standard":
+            if self.hist is None:
+                self.hist = np.zeros((EDGE_DIM, 2 * _NB + 1), np.int64)
+            idx = _bin_index(f) + np.arange(EDGE_DIM) * (2 * _NB + 1)
+            self.hist += np.bincount(idx.ravel(), minlength=self.hist.size).reshape(self.hist.shape)
+        self._params = None
         return self
 
     def fit(self, feats: np.ndarray, mask: np.ndarray) -> EdgeScaler:
-        self.count, self.sum, self.sumsq = 0.0, None, None
+        self.count, self.sum, self.sumsq, self.hist = 0.0, None, None, None
         return self.partial_fit(feats, mask)
 
     @property
@@ -243,15 +307,62 @@ class EdgeScaler:
 
     @property
     def mean(self) -> np.ndarray:
+        """Mean of every channel's raw values (what ``"standard"`` subtracts)."""
         self._check()
         return (self.sum / self.count).astype(np.float32)
 
     @property
     def std(self) -> np.ndarray:
+        """Standard deviation of every channel's raw values (what ``"standard"`` divides by)."""
         self._check()
         var = np.maximum(self.sumsq / self.count - np.square(self.sum / self.count), 0.0)
         std = np.sqrt(var)
         return np.where(std > 1e-8, std, 1.0).astype(np.float32)
+
+    def quantile(self, q: float) -> np.ndarray:
+        """``[8]`` per-channel quantile ``q`` from the histogram (robust kinds only)."""
+        self._check()
+        if self.hist is None:
+            raise ValueError("a 'standard' edge scaler keeps no histogram")
+        return np.array([_quantile(h, q) for h in self.hist])
+
+    def params(self) -> dict[str, np.ndarray]:
+        """``[8]`` each: ``y = (f((x - center) / scale) - mean) / std`` with ``f`` = asinh,
+        clip to ``[lo, hi]`` or identity per channel (``robust`` marks the robust channels)."""
+        self._check()
+        if self._params is None:
+            center, scale = np.zeros(EDGE_DIM), np.ones(EDGE_DIM)
+            lo, hi = np.full(EDGE_DIM, -np.inf), np.full(EDGE_DIM, np.inf)
+            mean, std = self.mean.astype(np.float64), self.std.astype(np.float64)
+            robust = np.zeros(EDGE_DIM, bool)
+            if self.kind != "standard":
+                robust[list(self.channels)] = True
+                edges = _bin_edges()
+                mid = 0.5 * (edges[:-1] + edges[1:])
+                mid[_NB] = 0.0
+                for c in self.channels:
+                    h = self.hist[c].astype(np.float64)
+                    if self.kind == "asinh":
+                        center[c] = _quantile(h, 0.5)
+                        scale[c] = self._robust_scale(h, c)
+                        u = np.arcsinh((mid - center[c]) / scale[c])
+                    else:
+                        lo[c], hi[c] = _quantile(h, self.clip_quantile), _quantile(h, 1 - self.clip_quantile)
+                        u = np.clip(mid, lo[c], hi[c])
+                    mean[c] = (h * u).sum() / h.sum()
+                    sd = np.sqrt(max((h * (u - mean[c]) ** 2).sum() / h.sum(), 0.0))
+                    std[c] = sd if sd > 1e-8 else 1.0
+            self._params = dict(center=center, scale=scale, lo=lo, hi=hi, mean=mean, std=std, robust=robust)
+        return self._params
+
+    def _robust_scale(self, h: np.ndarray, c: int) -> float:
+        # IQR / 1.349, else the 10-90% range / 2.563, else 1-99% / 4.653 (each the normal's
+        # standard deviation): a delta channel that is mostly exactly 0 has no IQR
+        for q, div in ((0.25, 1.349), (0.10, 2.563), (0.01, 4.653)):
+            s = (_quantile(h, 1 - q) - _quantile(h, q)) / div
+            if s > 1e-6:
+                return s
+        return float(self.std[c])
 
     def _check(self):
         if not self.fitted:
@@ -262,15 +373,31 @@ class EdgeScaler:
 
         Works on numpy arrays and torch tensors alike (returns the same kind).
         """
-        mean, std = self.mean, self.std
-        if hasattr(feats, "new_tensor"):  # torch
-            m, s = feats.new_tensor(mean), feats.new_tensor(std)
-            return ((feats - m) / s) * mask[..., None].to(feats.dtype)
-        return (((np.asarray(feats) - mean) / std) * np.asarray(mask)[..., None]).astype(np.float32)
+        torch_in = hasattr(feats, "new_tensor")
+        if self.kind == "standard":
+            mean, std = self.mean, self.std
+            if torch_in:
+                m, s = feats.new_tensor(mean), feats.new_tensor(std)
+                return ((feats - m) / s) * mask[..., None].to(feats.dtype)
+            return (((np.asarray(feats) - mean) / std) * np.asarray(mask)[..., None]).astype(np.float32)
+        p = {k: v.astype(np.float32) if v.dtype != bool else v for k, v in self.params().items()}
+        if torch_in:
+            import torch
+
+            t = {k: feats.new_tensor(v) if v.dtype != bool else torch.as_tensor(v, device=feats.device)
+                 for k, v in p.items()}
+            u = (feats - t["center"]) / t["scale"]
+            u = torch.where(t["robust"], torch.asinh(u) if self.kind == "asinh" else
+                            torch.minimum(torch.maximum(feats, t["lo"]), t["hi"]), u)
+            return ((u - t["mean"]) / t["std"]) * mask[..., None].to(feats.dtype)
+        x = np.asarray(feats, np.float32)
+        u = (x - p["center"]) / p["scale"]
+        u = np.where(p["robust"], np.arcsinh(u) if self.kind == "asinh" else np.clip(x, p["lo"], p["hi"]), u)
+        return (((u - p["mean"]) / p["std"]) * np.asarray(mask)[..., None]).astype(np.float32)
 
     def to_dict(self) -> dict:
         self._check()
-        return {
+        d = {
             "kind": "stars.EdgeScaler",
             "channels": list(EDGE_CHANNELS),
             "count": self.count,
@@ -279,6 +406,13 @@ class EdgeScaler:
             "mean": self.mean.tolist(),
             "std": self.std.tolist(),
         }
+        if self.kind != "standard":  # a standard scaler's file stays as it always was
+            nz = [np.flatnonzero(h) for h in self.hist]
+            d.update(scaling=self.kind, robust_channels=list(self.channels),
+                     clip_quantile=float(self.clip_quantile),
+                     hist=[{"bins": b.tolist(), "counts": h[b].tolist()} for b, h in zip(nz, self.hist, strict=True)],
+                     params={k: v.tolist() for k, v in self.params().items()})
+        return d
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "scaler") -> EdgeScaler:
@@ -286,8 +420,14 @@ class EdgeScaler:
             if d.get("kind") != "stars.EdgeScaler":
                 raise KeyError("kind")
             sc = cls(count=float(d["count"]), sum=np.asarray(d["sum"], np.float64),
-                     sumsq=np.asarray(d["sumsq"], np.float64))
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
+                     sumsq=np.asarray(d["sumsq"], np.float64), kind=d.get("scaling", "standard"),
+                     channels=tuple(d.get("robust_channels", DELTA_CHANNELS)),
+                     clip_quantile=float(d.get("clip_quantile", 0.01)))
+            if sc.kind != "standard":
+                sc.hist = np.zeros((EDGE_DIM, 2 * _NB + 1), np.int64)
+                for c, h in enumerate(d["hist"]):
+                    sc.hist[c, np.asarray(h["bins"], np.int64)] = np.asarray(h["counts"], np.int64)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:
             raise UserError(f"{where}: not a STARS edge scaler (bad or missing field {e})") from None
         if sc.sum.shape != (EDGE_DIM,) or sc.sumsq.shape != (EDGE_DIM,) or sc.count <= 0:
             raise UserError(f"{where}: edge scaler has wrong shapes or no data")
@@ -301,11 +441,80 @@ class EdgeScaler:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> EdgeScaler:
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise UserError(f"{path}: scaler file not found") from None
-        except (OSError, json.JSONDecodeError) as e:
-            raise UserError(f"{path}: cannot read scaler ({e})") from None
-        return cls.from_dict(d, where=str(path))
+        return cls.from_dict(_read_json(path, "scaler"), where=str(path))
+
+
+def _read_json(path, what: str) -> dict:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{path}: {what} file not found") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise UserError(f"{path}: cannot read {what} ({e})") from None
+
+
+@dataclass
+class DatasetScalers:
+    """One :class:`EdgeScaler` per dataset, as the paper scales each dataset on its own.
+
+    ``DatasetScalers.new(["sean", "sns"], kind="asinh")`` makes unfitted ones; ``[name]`` gives a
+    dataset's scaler (to ``partial_fit`` it on that dataset's training edges, or to hand to
+    ``collate`` for a one-dataset batch); :meth:`transform` scales a mixed batch window by window.
+    """
+
+    scalers: dict[str, EdgeScaler]
+
+    @classmethod
+    def new(cls, names, **kwargs) -> DatasetScalers:
+        return cls({str(n): EdgeScaler(**kwargs) for n in names})
+
+    def __getitem__(self, name: str) -> EdgeScaler:
+        if name not in self.scalers:
+            raise UserError(f"no edge scaler for dataset {name!r} (have {', '.join(sorted(self.scalers))})")
+        return self.scalers[name]
+
+    def __contains__(self, name) -> bool:
+        return name in self.scalers
+
+    @property
+    def fitted(self) -> bool:
+        return bool(self.scalers) and all(s.fitted for s in self.scalers.values())
+
+    def transform(self, feats, mask, datasets):
+        """Scale a batch ``feats [B, ..., 8]`` whose window ``b`` belongs to ``datasets[b]``."""
+        names = list(datasets)
+        if len(names) != feats.shape[0]:
+            raise ValueError(f"{len(names)} dataset names for a batch of {feats.shape[0]} windows")
+        out = feats * 0 if hasattr(feats, "new_tensor") else np.zeros_like(np.asarray(feats, np.float32))
+        for name in sorted(set(names)):  # a loop over the batch's datasets, not its windows
+            rows = np.flatnonzero(np.asarray(names) == name)
+            out[rows] = self[name].transform(feats[rows], mask[rows])
+        return out
+
+    def to_dict(self) -> dict:
+        return {"kind": "stars.DatasetScalers", "datasets": {k: v.to_dict() for k, v in self.scalers.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "scalers") -> DatasetScalers:
+        if d.get("kind") != "stars.DatasetScalers" or not isinstance(d.get("datasets"), dict) or not d["datasets"]:
+            raise UserError(f"{where}: not a STARS per-dataset edge scaler file")
+        return cls({k: EdgeScaler.from_dict(v, where=f"{where} [{k}]") for k, v in d["datasets"].items()})
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write as JSON, atomically."""
+        from stars.io import write_json_atomic
+
+        return write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> DatasetScalers:
+        return cls.from_dict(_read_json(path, "scaler"), where=str(path))
+
+
+def load_scaler(path: str | os.PathLike) -> EdgeScaler | DatasetScalers:
+    """A ``scaler.json`` of either kind: one shared :class:`EdgeScaler` or :class:`DatasetScalers`."""
+    d = _read_json(path, "scaler")
+    if d.get("kind") == "stars.DatasetScalers":
+        return DatasetScalers.from_dict(d, where=str(path))
+    return EdgeScaler.from_dict(d, where=str(path))

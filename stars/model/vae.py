@@ -239,43 +239,65 @@ class StarsVAE(nn.Module):
                     node_type=node_type, attention=attention, dataset=ds)
 
     def loss(self, out: dict, batch, beta: float) -> dict:
-        """Eq. 5 with masked means: ``lambda_v`` node MSE + sum_rho ``lambda_rho`` edge MSE + beta KL.
+        """Eq. 5: ``lambda_v`` node term + sum_rho ``lambda_rho`` edge term_rho + beta KL.
 
-        - edge MSE of relation rho: squared error summed over the valid steps and 8 channels of
-          every rho-pair in the batch, divided by their count (a masked mean);
-        - node MSE: mean over the (standardised) attributes of the nodes whose dataset and type
-          carry them;
+        ``config.objective = "paper"`` (the paper presets) is Eq. 5 as written, per graph:
+
+        - edge term of relation rho: sum over the batch's rho-pairs of the pair's MSE (its
+          squared error averaged over its valid steps x 8 channels), divided by ``B``;
+        - node term: sum over the nodes that carry attributes of their MSE (averaged over the
+          attribute width), divided by ``B``;
+        - KL: the full KL of every valid node (summed over latent dimensions), summed over
+          nodes, divided by ``B``.
+
+        ``"mean"`` (the small presets) uses masked means instead:
+
+        - edge term of relation rho: squared error summed over the valid steps and 8 channels of
+          every rho-pair in the batch, divided by their count;
+        - node term: mean over the (standardised) attributes of the nodes that carry them;
         - KL: averaged (``kl_reduction="mean"``) or summed over latent dimensions, then averaged
           over the valid nodes.
-        Means rather than the paper's sums keep the weights independent of batch and graph size.
+
+        Means keep the weights independent of batch and graph size; sums make beta mean what
+        the paper's beta means (docs/model.md, "Objective", gives the effective KL weight).
         Returns tensors: ``total, node, edge, kl`` and ``edge/<src->dst>`` per relation present.
         """
         c = self.config
+        paper = c.objective == "paper"
         x, m = out["edge_seq"].float(), out["edge_seq_mask"]
         w = m.to(x.dtype).unsqueeze(-1)
         sq = ((out["edge_recon"].float() - x) ** 2 * w).sum((1, 2))
         cnt = w.sum((1, 2)) * x.shape[-1]
         nrel = len(self.relation_names)
-        rel_sq = sq.new_zeros(nrel).index_add_(0, out["relation"], sq)
-        rel_cnt = sq.new_zeros(nrel).index_add_(0, out["relation"], cnt)
+        node_mask = batch.node_mask.bool()
+        graphs = float(node_mask.shape[0])
+        if paper:  # per pair: its own MSE; per relation: their sum
+            num = sq / cnt.clamp(min=1.0)
+            den = torch.ones_like(sq)
+        else:  # per relation: all squared errors over all valid entries
+            num, den = sq, cnt
+        rel_num = sq.new_zeros(nrel).index_add_(0, out["relation"], num)
+        rel_den = sq.new_zeros(nrel).index_add_(0, out["relation"], den)
         result: dict = {}
         edge = sq.new_zeros(())
         for r, name in enumerate(self.relation_names):
-            if float(rel_cnt[r]) > 0:  # host sync per relation (a handful) is cheap
-                term = rel_sq[r] / rel_cnt[r]
+            if float(rel_den[r]) > 0:  # host sync per relation (a handful) is cheap
+                term = rel_num[r] / graphs if paper else rel_num[r] / rel_den[r]
                 result[f"edge/{name}"] = term
                 edge = edge + c.lambda_edge.get(name, 1.0) * term
-        node_mask = batch.node_mask.bool()
         node = sq.new_zeros(())
         if out["node_recon"] is not None:
             sel = batch.has_attrs.bool() & node_mask
             if bool(sel.any()):
-                target = out["node_target"].float()
-                node = ((out["node_recon"].float() - target) ** 2)[sel].mean()
+                err = ((out["node_recon"].float() - out["node_target"].float()) ** 2)[sel]
+                node = err.mean(-1).sum() / graphs if paper else err.mean()
         mu, lv = out["mu"].float(), out["logvar"].float()
         kl_el = 0.5 * (mu.pow(2) + lv.exp() - 1.0 - lv)
-        kl_node = kl_el.mean(-1) if c.kl_reduction == "mean" else kl_el.sum(-1)
-        kl = (kl_node * node_mask).sum() / node_mask.sum().clamp(min=1)
+        if paper:
+            kl = (kl_el.sum(-1) * node_mask).sum() / graphs
+        else:
+            kl_node = kl_el.mean(-1) if c.kl_reduction == "mean" else kl_el.sum(-1)
+            kl = (kl_node * node_mask).sum() / node_mask.sum().clamp(min=1)
         total = c.lambda_node * node + edge + beta * kl
         result.update(total=total, node=node, edge=edge, kl=kl)
         return result
