@@ -2,7 +2,11 @@
 
 - graph level: ``[z_r || mean_{i in V_H} z_i]`` per window;
 - node level: ``[z_r || z_i]`` per labelled pedestrian ``i``;
-- ablations: ``robot`` (``z_r`` only) and ``bystander`` (``mean z_h`` or ``z_i`` only).
+- ablations: ``robot`` (``z_r`` only) and ``bystander`` (``mean z_h`` or ``z_i`` only);
+- beyond the paper, edge-aware node level: ``[z_r || z_i || e_ri || e_ir]``
+  (:func:`edge_node_readout`), the states of the pairs between the robot and ``i``
+  (He: after message passing; Ho: the edge encoder's embedding), from
+  :func:`encode_edge_states`.
 
 Latents come as flat per-node rows ``mu [M, d]`` with ``window [M]``, ``node [M]`` and
 ``tau [M]`` (what :func:`stars.encode.encode_store` returns). A window's robot is its first node
@@ -104,3 +108,86 @@ def node_readout(mu, window, node, tau, robot_code: int, item_window, item_node,
     if not parts:
         raise ValueError(f"unknown readout mode {mode!r}; known: {MODES}")
     return np.concatenate(parts, axis=1)
+
+
+class PairTable:
+    """Look-up of per-pair rows by ``(window, i, j)``, vectorised; missing pairs give -1."""
+
+    def __init__(self, window: np.ndarray, i: np.ndarray, j: np.ndarray):
+        self.window, self.i, self.j = (np.asarray(a, dtype=np.int64) for a in (window, i, j))
+        self.stride = int(max(self.i.max(initial=0), self.j.max(initial=0))) + 1
+        key = self._key(self.window, self.i, self.j)
+        self.order = np.argsort(key, kind="stable")
+        self.sorted_keys = key[self.order]
+
+    def _key(self, w, i, j):
+        return (w * self.stride + i) * self.stride + j
+
+    def rows(self, window, i, j) -> np.ndarray:
+        """Row of each ``(window, i, j)``, -1 where the table has no such pair."""
+        window, i, j = (np.asarray(a, dtype=np.int64) for a in (window, i, j))
+        inside = (i < self.stride) & (j < self.stride)
+        key = self._key(window, np.where(inside, i, 0), np.where(inside, j, 0))
+        if not len(self.sorted_keys):
+            return np.full(len(key), -1, np.int64)
+        pos = np.minimum(np.searchsorted(self.sorted_keys, key), len(self.sorted_keys) - 1)
+        ok = inside & (self.sorted_keys[pos] == key)
+        return np.where(ok, self.order[pos], -1)
+
+
+def edge_node_readout(mu, window, node, tau, robot_code: int, item_window, item_node, pairs) -> np.ndarray:
+    """Edge-aware node readout per item ``(window, node)``: ``[z_r || z_i || e_ri || e_ir]``.
+
+    ``pairs``: per-pair edge states with ``embedding [P, d]``, ``window, i, j [P]``
+    (``stars.encode.PairLatents``, e.g. from :func:`encode_edge_states`); the pair ``(i, j)``
+    is "j seen from i", so ``e_ri`` is the pair ``(robot, i)`` (i seen from the robot, the
+    message i -> robot) and ``e_ir`` the pair ``(i, robot)`` (the robot seen from i). A pair
+    never observed together has no state: its part is zero.
+
+    Returns ``[K, 2 d_z + 2 d]`` float32 for ``K`` items. Goes beyond the paper (Eq. 7 reads
+    ``[z_r || z_i]`` only).
+    """
+    mu = np.asarray(mu, dtype=np.float32)
+    item_window = np.asarray(item_window, dtype=np.int64)
+    item_node = np.asarray(item_node, dtype=np.int64)
+    r_rows = robot_rows(window, tau, robot_code, item_window)
+    robot = np.asarray(node, dtype=np.int64)[r_rows]
+    emb = np.asarray(pairs.embedding, dtype=np.float32)
+    table = PairTable(pairs.window, pairs.i, pairs.j)
+    parts = [mu[r_rows], mu[NodeTable(window, node).rows(item_window, item_node)]]
+    for a, b in ((robot, item_node), (item_node, robot)):
+        rows = table.rows(item_window, a, b)
+        parts.append(np.where((rows >= 0)[:, None], emb[np.maximum(rows, 0)], 0.0).astype(np.float32))
+    return np.concatenate(parts, axis=1)
+
+
+def encode_edge_states(run, store_path, split: str | None = None, batch_size: int = 64,
+                       which: str = "readout", robot_only: bool = True):
+    """Edge states of a store's valid pairs under a pretrained run (``stars.encode.PairLatents``).
+
+    ``which`` as :meth:`stars.model.StarsVAE.edge_states` (``"readout"``: He's states after
+    message passing, Ho's encoder embedding). ``robot_only``: only the pairs between each
+    window's robot and the others (what :func:`edge_node_readout` reads), in both directions.
+    """
+    import torch
+
+    from evaluation.runs import as_loaded, store_batches
+    from stars.encode import PairLatents
+    from stars.errors import UserError
+
+    loaded = as_loaded(run)
+    emb, win, ii, jj = [], [], [], []
+    for batch in store_batches(loaded, store_path, split, batch_size):
+        states, valid = loaded.model.edge_states(batch, which)
+        if robot_only:
+            robot = batch.is_robot.bool()
+            valid = valid & (robot[:, :, None] | robot[:, None, :])
+        b, i, j = torch.nonzero(valid, as_tuple=True)
+        emb.append(states[b, i, j].cpu().numpy())
+        win.append(batch.window_index.cpu().numpy()[b.cpu().numpy()])
+        ii.append(i.cpu().numpy())
+        jj.append(j.cpu().numpy())
+    if not emb:
+        raise UserError(f"{store_path}: no windows to encode" + (f" in split {split!r}" if split else ""))
+    return PairLatents(np.concatenate(emb).astype(np.float32), *(np.concatenate(a).astype(np.int64)
+                                                                 for a in (win, ii, jj)))

@@ -81,7 +81,8 @@ class HeEncoder(nn.Module):
     ``datasets``: list of ``DatasetSpec`` (name, agent_types, has_attributes, node_attr_dim).
     ``forward(dataset, tau [B,N], node_attrs [B,N,d_v], node_mask [B,N], edge_emb [E,d],
     edge_seq [E,T,8], edge_seq_mask [E,T], pair_index [E,3])`` ->
-    ``(h [B,N,d], node_type [B,N], relation [E], attention: list of [B,N,N])``.
+    ``(h [B,N,d], node_type [B,N], relation [E], attention: list of [B,N,N], e [E,d])``, ``e``
+    the edge states after the last layer.
     """
 
     def __init__(self, datasets, d_hidden: int, layers: int, d_type: int, d_edge_type: int,
@@ -156,4 +157,4 @@ class HeEncoder(nn.Module):
         for layer in self.layers:
             h, e, alpha = layer(h, e, t, pair_index)
             attention.append(alpha)
-        return h, node_type, relation, attention
+        return h, node_type, relation, attention, e

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from stars.config import StarsConfig
-from stars.model.common import MLP, dense_to_packed, relation_names
+from stars.model.common import MLP, dense_to_packed, packed_to_dense, pair_validity, relation_names
 from stars.model.edge_encoder import TemporalEdgeEncoder
 from stars.model.he import HeEncoder
 from stars.model.ho import HoEncoder
@@ -202,7 +202,8 @@ class StarsVAE(nn.Module):
 
         Returns ``mu, logvar, z [B,N,d_z]``, ``h [B,N,d]``, ``pair_index [E,3]`` (the pairs
         of the edge outputs), ``edge_embedding [E,d]`` (encoder
-        output before message passing), ``edge_seq, edge_seq_mask [E,T,(8)]``, ``edge_recon
+        output before message passing), ``edge_state [E,d]`` (He: after the last HEAT layer;
+        Ho: ``edge_embedding``, which Ho never updates), ``edge_seq, edge_seq_mask [E,T,(8)]``, ``edge_recon
         [E,T,8]``, ``node_recon [B,N,d_v]`` or ``None``, ``relation [E]``, ``node_type [B,N]``,
         ``attention``: per layer ``[B, N(dst), N(src)]`` (mean over heads), ``dataset``.
         """
@@ -213,8 +214,9 @@ class StarsVAE(nn.Module):
             node_type = (~batch.is_robot.bool()).long()
             b, i, j = p.unbind(-1)
             relation = node_type[b, j] * 2 + node_type[b, i]
+            edge_state = e0  # Ho never updates edges
         else:
-            h, node_type, relation, attention = self.core(
+            h, node_type, relation, attention, edge_state = self.core(
                 ds, batch.tau, attrs, batch.node_mask, e0, x, m, p)
         mu, logvar = self.mu_head(h), self.logvar_head(h)
         if self.training:
@@ -222,21 +224,57 @@ class StarsVAE(nn.Module):
             z = mu + torch.exp(0.5 * logvar) * eps
         else:
             z = mu
-        b, i, j = p.unbind(-1)
+        edge_recon, node_recon = self.decode(z, p, relation, ds, x.shape[1])
+        return dict(mu=mu, logvar=logvar, z=z, h=h, pair_index=p, edge_embedding=e0, edge_state=edge_state,
+                    edge_seq=x, edge_seq_mask=m,
+                    edge_recon=edge_recon, node_recon=node_recon, node_target=attrs, relation=relation,
+                    node_type=node_type, attention=attention, dataset=ds)
+
+    def decode(self, z: torch.Tensor, pair_index: torch.Tensor, relation: torch.Tensor,
+               dataset: str | None, num_steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Decoders from latents ``z [B,N,d_z]``: ``edge_recon [E, num_steps, 8]`` of the pairs
+        ``pair_index [E,3]`` (relations ``[E]``) and ``node_recon [B,N,d_v]`` (``None`` where the
+        dataset has no attributes). ``forward`` calls it with the sampled ``z`` (or ``mu``);
+        diagnostics call it with other latents (shuffled, zero)."""
+        b, i, j = pair_index.unbind(-1)
         if self.variant == "ho":
             dec_in = torch.cat([z[b, i], z[b, j]], dim=-1)
             dec = self.edge_decoders[SHARED]
             ndec = self.node_decoders[SHARED] if SHARED in self.node_decoders else None
         else:
             dec_in = torch.cat([z[b, i], z[b, j], self.core.edge_type_emb(relation)], dim=-1)
-            dec = self.edge_decoders[self._key(ds)]
-            ndec = self.node_decoders[self._key(ds)] if self._key(ds) in self.node_decoders else None
-        t = x.shape[1]
-        edge_recon = dec(dec_in).view(-1, dec[-1].out_features // 8, 8)[:, :t]
-        node_recon = ndec(z) if ndec is not None else None
-        return dict(mu=mu, logvar=logvar, z=z, h=h, pair_index=p, edge_embedding=e0, edge_seq=x, edge_seq_mask=m,
-                    edge_recon=edge_recon, node_recon=node_recon, node_target=attrs, relation=relation,
-                    node_type=node_type, attention=attention, dataset=ds)
+            dec = self.edge_decoders[self._key(dataset)]
+            ndec = self.node_decoders[self._key(dataset)] if self._key(dataset) in self.node_decoders else None
+        edge_recon = dec(dec_in).view(-1, dec[-1].out_features // 8, 8)[:, :num_steps]
+        return edge_recon, (ndec(z) if ndec is not None else None)
+
+    @torch.no_grad()
+    def edge_states(self, batch, which: str = "readout") -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-pair edge states of ``batch`` as dense tensors, in eval mode (no sampling).
+
+        ``which``: ``"encoder"`` the temporal edge encoder's output before message passing;
+        ``"updated"`` the edge states after message passing (He only: Ho does not update edges);
+        ``"readout"`` (default) what the edge-aware readout reads: He's updated states, Ho's
+        encoder embedding.
+
+        Returns ``(states [B, N, N, d_hidden] float32, valid [B, N, N] bool)``: entry
+        ``[b, i, j]`` is the pair "j seen from i" (the message j -> i); zero where the pair is
+        not valid at any step (``valid`` False), and on the diagonal.
+        """
+        if which not in ("readout", "encoder", "updated"):
+            raise ValueError(f"which must be 'readout', 'encoder' or 'updated', got {which!r}")
+        if which == "updated" and self.variant == "ho":
+            raise ValueError("STARS-Ho does not update edge states; use which='encoder'")
+        was = self.training
+        self.eval()
+        try:
+            out = self(batch)
+        finally:
+            self.train(was)
+        key = "edge_embedding" if which == "encoder" else "edge_state"
+        bsz, n = batch.node_mask.shape
+        p = out["pair_index"]
+        return (packed_to_dense(out[key].float(), p, (bsz, n, n)), pair_validity(p, (bsz, n, n)))
 
     def loss(self, out: dict, batch, beta: float) -> dict:
         """Eq. 5: ``lambda_v`` node term + sum_rho ``lambda_rho`` edge term_rho + beta KL.
