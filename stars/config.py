@@ -43,6 +43,14 @@ class StarsConfig:
     """Edge encoder: pairs run in this many groups of similar observed span, each trimmed (exact)."""
     edge_checkpoint: bool = False
     """Edge encoder: recompute each Transformer layer in backward instead of storing its activations (same results)."""
+    edge_pack: bool = False
+    """Edge encoder: each pair's valid tokens packed together, pairs bucketed by their count (same results)."""
+    fast_dropout: bool = False
+    """Dropout masks from numpy's PCG64 on CPU (same distribution, another random stream; faster)."""
+    edge_compile: bool = False
+    """Edge encoder: ``torch.compile`` the per-bucket Transformer (dynamic shapes; same maths)."""
+    edge_knn: int = 0
+    """Keep for each observer its k nearest sources plus every robot pair (0 = the paper's complete graph; see stars.model.sparsity)."""
     mp_layers: int = 2
     """Message-passing layers (He: 2 in the paper; Ho: not stated)."""
     mp_heads: int = 4
@@ -127,6 +135,8 @@ class StarsConfig:
             raise UserError(f"config {self.name!r}: d_hidden={self.d_hidden} not divisible by edge_heads={self.edge_heads}")
         if self.variant == "ho" and self.d_hidden % self.mp_heads:
             raise UserError(f"config {self.name!r}: d_hidden={self.d_hidden} not divisible by mp_heads={self.mp_heads}")
+        if self.edge_knn < 0:
+            raise UserError(f"config {self.name!r}: edge_knn must be >= 0 (0 = complete graph), got {self.edge_knn}")
         if self.patch < 1:
             raise UserError(f"config {self.name!r}: patch must be >= 1, got {self.patch}")
         if self.kl_reduction not in ("mean", "sum"):

@@ -75,3 +75,47 @@ def relation_index(node_type: torch.Tensor, pair_index: torch.Tensor, num_types:
 def relation_names(type_names: tuple[str, ...]) -> list[str]:
     """Names ``"src->dst"`` in :func:`relation_index` order."""
     return [f"{s}->{d}" for s in type_names for d in type_names]
+
+
+class FastDropout(nn.Module):
+    """Dropout whose CPU masks come from numpy's PCG64 rather than ``torch.bernoulli_``.
+
+    Same distribution (each element kept with probability ``1 - p``, to 1/65536; kept values
+    scaled by ``1 / (1 - p_eff)``), another random stream: several times faster on CPU, where
+    torch draws masks one element at a time. Each call seeds its generator with one draw from
+    torch's global generator, so ``torch.manual_seed`` and saved RNG states still fix the masks.
+    On other devices it is ``nn.functional.dropout``.
+    """
+
+    def __init__(self, p: float = 0.5):
+        super().__init__()
+        self.p = float(p)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p <= 0.0:
+            return x
+        if x.device.type != "cpu":
+            return nn.functional.dropout(x, self.p, True)
+        import numpy as np
+
+        seed = int(torch.randint(0, 2**62, (1,)).item())
+        bits = np.random.Generator(np.random.PCG64(seed)).integers(0, 65536, size=x.shape, dtype=np.uint16)
+        thr = round(self.p * 65536)
+        keep = torch.from_numpy(bits.view(np.int16)) >= thr - 32768  # int16: torch has no uint16 compare
+        return torch.where(keep, x * (65536.0 / (65536 - thr)), x.new_zeros(()))
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}"
+
+
+def use_fast_dropout(module: nn.Module) -> int:
+    """Replace every ``nn.Dropout`` inside ``module`` by a :class:`FastDropout` of the same ``p``;
+    returns how many were replaced. (Attention-weight dropout inside ``nn.MultiheadAttention``
+    is not a module: the edge encoder handles it, see ``TemporalEdgeEncoder``.)"""
+    count = 0
+    for parent in module.modules():
+        for name, child in list(parent.named_children()):
+            if type(child) is nn.Dropout:
+                setattr(parent, name, FastDropout(child.p))
+                count += 1
+    return count

@@ -24,7 +24,8 @@ import torch
 from torch import nn
 
 from stars.config import StarsConfig
-from stars.model.common import MLP, dense_to_packed, packed_to_dense, pair_validity, relation_names
+from stars.model.common import (MLP, dense_to_packed, packed_to_dense, pair_validity, relation_names,
+                                use_fast_dropout)
 from stars.model.edge_encoder import TemporalEdgeEncoder
 from stars.model.he import HeEncoder
 from stars.model.ho import HoEncoder
@@ -89,7 +90,8 @@ class StarsVAE(nn.Module):
         self.packed = True
         edge_enc = lambda t: TemporalEdgeEncoder(  # noqa: E731
             t, c.d_hidden, c.edge_layers, c.edge_heads, c.edge_ff, c.dropout, c.patch,
-            buckets=c.edge_buckets, checkpoint=c.edge_checkpoint)
+            buckets=c.edge_buckets, checkpoint=c.edge_checkpoint, pack=c.edge_pack,
+            fast_dropout=c.fast_dropout, compile=c.edge_compile)
         if c.variant == "ho":
             self.num_steps = {d.name: c.num_steps for d in datasets}
             self.node_attr_dim = max(d.node_attr_dim for d in datasets)
@@ -122,6 +124,8 @@ class StarsVAE(nn.Module):
         self.relation_names = relation_names(self.node_types)
         self.mu_head = nn.Linear(c.d_hidden, c.d_latent)
         self.logvar_head = nn.Linear(c.d_hidden, c.d_latent)
+        if c.fast_dropout:
+            use_fast_dropout(self)
 
     @staticmethod
     def _key(name: str) -> str:
