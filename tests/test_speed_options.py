@@ -9,7 +9,7 @@ from torch import nn
 
 from stars.config import get_config
 from stars.model import DatasetSpec, StarsVAE
-from stars.model.common import FastDropout, use_fast_dropout
+from stars.model.common import FastDropout
 from stars.model.edge_encoder import TemporalEdgeEncoder, encoder_layer
 from stars.model.sparsity import knn_pair_index
 from stars.model.testing import make_batch, random_scenarios, synthetic_info
@@ -151,3 +151,24 @@ def test_knn_caps_the_sources_of_every_observer():
             else:
                 assert len(src) <= 3 + 1  # k nearest, plus the robot when it is not among them
                 assert bool(robot[b, src].any()) or not bool(batch.edge_mask[b, i, robot[b]].any())
+
+
+def test_recomputation_replays_the_fast_dropout_masks():
+    """edge_checkpoint with fast_dropout: the recomputed layers draw the same masks, so outputs
+    and gradients equal storing every activation."""
+    torch.manual_seed(0)
+    plain = TemporalEdgeEncoder(max_steps=12, d_hidden=16, layers=2, heads=2, ff=32, dropout=0.3,
+                                fast_dropout=True, pack=True)
+    ckpt = copy.deepcopy(plain)
+    ckpt.checkpoint = True
+    x, mask = gappy()
+    results = []
+    for enc in (plain, ckpt):
+        enc.train()
+        torch.manual_seed(7)
+        y = enc(x, mask)
+        y.pow(2).sum().backward()
+        results.append((y.detach(), [p.grad.clone() for p in enc.parameters()]))
+    assert torch.equal(results[0][0], results[1][0])
+    for a, b in zip(results[0][1], results[1][1], strict=True):
+        assert torch.equal(a, b)

@@ -102,7 +102,8 @@ class FastDropout(nn.Module):
         bits = np.random.Generator(np.random.PCG64(seed)).integers(0, 65536, size=x.shape, dtype=np.uint16)
         thr = round(self.p * 65536)
         keep = torch.from_numpy(bits.view(np.int16)) >= thr - 32768  # int16: torch has no uint16 compare
-        return torch.where(keep, x * (65536.0 / (65536 - thr)), x.new_zeros(()))
+        # one float mask holding the scale: a multiply is cheaper than torch.where on CPU
+        return x * keep.to(x.dtype).mul_(65536.0 / (65536 - thr))
 
     def extra_repr(self) -> str:
         return f"p={self.p}"

@@ -24,8 +24,14 @@ import torch
 from torch import nn
 
 from stars.config import StarsConfig
-from stars.model.common import (MLP, dense_to_packed, packed_to_dense, pair_validity, relation_names,
-                                use_fast_dropout)
+from stars.model.common import (
+    MLP,
+    dense_to_packed,
+    packed_to_dense,
+    pair_validity,
+    relation_names,
+    use_fast_dropout,
+)
 from stars.model.edge_encoder import TemporalEdgeEncoder
 from stars.model.he import HeEncoder
 from stars.model.ho import HoEncoder
