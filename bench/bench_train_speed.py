@@ -20,7 +20,8 @@ Options (``stars.config`` fields; docs/model.md, "Training speed"):
 - ``patch4``: four steps per token (``patch=4``; a different model);
 - ``knn8``: the 8 nearest sources per observer plus every robot pair (``edge_knn=8``; a
   different graph);
-- ``exact``: pack + fast-dropout; ``all``: pack + fast-dropout + bf16 + knn8.
+- ``exact``: pack + fast-dropout; ``exact+bf16``: and bf16 (the paper's model and graph);
+  ``all``: pack + fast-dropout + bf16 + knn8.
 
     .venv/bin/python bench/bench_train_speed.py --configs cpu-ho,cpu-he --sizes 16x40,31x40 --rounds 5
 """
@@ -54,6 +55,7 @@ OPTIONS = {
     "patch4": ({"patch": 4}, False, 0, "other model"),
     "knn8": ({"edge_knn": 8}, False, 8, "other graph"),
     "exact": ({"edge_pack": True, "fast_dropout": True}, False, 0, "same distribution"),
+    "exact+bf16": ({"edge_pack": True, "fast_dropout": True}, True, 0, "no"),
     "all": ({"edge_pack": True, "fast_dropout": True, "edge_knn": 8}, True, 8, "no"),
 }
 
@@ -124,7 +126,7 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", default="cpu-ho,cpu-he")
     ap.add_argument("--sizes", default="16x40,31x40", help="N x T, comma separated")
     ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--options", default="baseline,pack,fast-dropout,bf16,patch4,knn8,exact,all",
+    ap.add_argument("--options", default="baseline,pack,fast-dropout,bf16,patch4,knn8,exact,exact+bf16,all",
                     help=f"from {', '.join(OPTIONS)} (baseline is always run)")
     ap.add_argument("--compile", action="store_true", help="add the torch.compile option")
     ap.add_argument("--rounds", type=int, default=5, help="timed steps per option (round-robin)")

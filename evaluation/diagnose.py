@@ -212,6 +212,7 @@ def _markdown(report: dict) -> str:
                   "train / val / test items)", "", "| readout | weights | macro F1 |", "|---|---|---:|"]
         for key, f1 in r["macro_f1"].items():
             readout, weights = key.split(" | ")
+            readout = readout.replace("|", "\\|")  # a pipe would end the table cell
             lines.append(f"| {readout} | {weights} | {f1:.3f} |")
         lines.append("")
     return "\n".join(lines) + "\n"

@@ -52,7 +52,7 @@ def test_diagnose_writes_its_table_and_plot(tiny):
     f1 = rep["probes"]["cause"]["macro_f1"]
     assert len(f1) == 6 and all(0.0 <= v <= 1.0 for v in f1.values())
     md = (run / "diagnose_toy.md").read_text()
-    assert "| edge pose |" in md and "Active units" in md and "edge-aware [z_r || z_i || e_ri || e_ir]" in md
+    assert "| edge pose |" in md and "Active units" in md and r"edge-aware [z_r \|\| z_i \|\| e_ri \|\| e_ir]" in md
     rows = list(csv.DictReader((run / "diagnose_toy.csv").open()))
     assert sum(r["measure"] == "kl" for r in rows) == 8
     assert {r["item"] for r in rows if r["section"] == "probe"} == {"cause"}

@@ -50,17 +50,27 @@ def encoder_layer(layer: nn.TransformerEncoderLayer, h: torch.Tensor, pad: torch
                   attn_drop: nn.Module) -> torch.Tensor:
     """``layer`` (post-norm, as built here) applied by hand: ``h [E, L, d]``, ``pad [E, L]``
     True at keys to ignore. Equals ``layer(h, src_key_padding_mask=pad)`` with the dropout on
-    attention weights done by ``attn_drop`` (tested equal without dropout)."""
+    attention weights done by ``attn_drop`` (tested equal without dropout).
+
+    Head by head, with each head's slice of the projections: every product then reads
+    contiguous ``[E, L, d/H]`` operands (a transposed last pair of axes is free), where
+    splitting one ``[E, L, 3d]`` projection into heads costs a copy per operand.
+    """
     sa = layer.self_attn
-    e, length, d = h.shape
+    d = h.shape[-1]
     heads = sa.num_heads
-    qkv = nn.functional.linear(h, sa.in_proj_weight, sa.in_proj_bias)
-    q, k, v = qkv.view(e, length, 3, heads, d // heads).permute(2, 0, 3, 1, 4)
-    scores = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(d // heads))
-    scores = scores.masked_fill(pad[:, None, None, :], float("-inf"))
-    att = attn_drop(torch.softmax(scores, dim=-1))
-    o = (att @ v).transpose(1, 2).reshape(e, length, d)
-    h = layer.norm1(h + layer.dropout1(sa.out_proj(o)))
+    dh = d // heads
+    w, b = sa.in_proj_weight, sa.in_proj_bias
+    keys_off = pad[:, None, :]
+    o = None
+    for k in range(heads):
+        rows = [slice(j * d + k * dh, j * d + (k + 1) * dh) for j in range(3)]
+        q, key, v = (nn.functional.linear(h, w[r], b[r]) for r in rows)
+        scores = (q @ key.transpose(-1, -2)) * (1.0 / math.sqrt(dh))
+        att = attn_drop(torch.softmax(scores.masked_fill(keys_off, float("-inf")), dim=-1))
+        part = nn.functional.linear(att @ v, sa.out_proj.weight[:, k * dh:(k + 1) * dh])
+        o = part if o is None else o + part
+    h = layer.norm1(h + layer.dropout1(o + sa.out_proj.bias))
     return layer.norm2(h + layer.dropout2(layer.linear2(layer.dropout(layer.activation(layer.linear1(h))))))
 
 
@@ -162,7 +172,8 @@ class TemporalEdgeEncoder(nn.Module):
             at = front[idx, :width]
             keep = torch.arange(width, device=tok.device) < count[idx, None]
             toks = torch.gather(tok[idx], 1, at[..., None].expand(-1, -1, tok.shape[-1]))
-            out[idx] = self._run(toks, keep, any_valid[idx], self.pos[at]).to(out.dtype)
+            pos = nn.functional.embedding(at, self.pos)  # a cheaper backward than self.pos[at]
+            out[idx] = self._run(toks, keep, any_valid[idx], pos).to(out.dtype)
         return out
 
     def _encode(self, tok, tmask, any_valid, pos) -> torch.Tensor:
