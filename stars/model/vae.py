@@ -24,7 +24,14 @@ import torch
 from torch import nn
 
 from stars.config import StarsConfig
-from stars.model.common import MLP, dense_to_packed, relation_names
+from stars.model.common import (
+    MLP,
+    dense_to_packed,
+    packed_to_dense,
+    pair_validity,
+    relation_names,
+    use_fast_dropout,
+)
 from stars.model.edge_encoder import TemporalEdgeEncoder
 from stars.model.he import HeEncoder
 from stars.model.ho import HoEncoder
@@ -89,7 +96,8 @@ class StarsVAE(nn.Module):
         self.packed = True
         edge_enc = lambda t: TemporalEdgeEncoder(  # noqa: E731
             t, c.d_hidden, c.edge_layers, c.edge_heads, c.edge_ff, c.dropout, c.patch,
-            buckets=c.edge_buckets, checkpoint=c.edge_checkpoint)
+            buckets=c.edge_buckets, checkpoint=c.edge_checkpoint, pack=c.edge_pack,
+            fast_dropout=c.fast_dropout, compile=c.edge_compile)
         if c.variant == "ho":
             self.num_steps = {d.name: c.num_steps for d in datasets}
             self.node_attr_dim = max(d.node_attr_dim for d in datasets)
@@ -122,6 +130,8 @@ class StarsVAE(nn.Module):
         self.relation_names = relation_names(self.node_types)
         self.mu_head = nn.Linear(c.d_hidden, c.d_latent)
         self.logvar_head = nn.Linear(c.d_hidden, c.d_latent)
+        if c.fast_dropout:
+            use_fast_dropout(self)
 
     @staticmethod
     def _key(name: str) -> str:
@@ -202,7 +212,8 @@ class StarsVAE(nn.Module):
 
         Returns ``mu, logvar, z [B,N,d_z]``, ``h [B,N,d]``, ``pair_index [E,3]`` (the pairs
         of the edge outputs), ``edge_embedding [E,d]`` (encoder
-        output before message passing), ``edge_seq, edge_seq_mask [E,T,(8)]``, ``edge_recon
+        output before message passing), ``edge_state [E,d]`` (He: after the last HEAT layer;
+        Ho: ``edge_embedding``, which Ho never updates), ``edge_seq, edge_seq_mask [E,T,(8)]``, ``edge_recon
         [E,T,8]``, ``node_recon [B,N,d_v]`` or ``None``, ``relation [E]``, ``node_type [B,N]``,
         ``attention``: per layer ``[B, N(dst), N(src)]`` (mean over heads), ``dataset``.
         """
@@ -213,8 +224,9 @@ class StarsVAE(nn.Module):
             node_type = (~batch.is_robot.bool()).long()
             b, i, j = p.unbind(-1)
             relation = node_type[b, j] * 2 + node_type[b, i]
+            edge_state = e0  # Ho never updates edges
         else:
-            h, node_type, relation, attention = self.core(
+            h, node_type, relation, attention, edge_state = self.core(
                 ds, batch.tau, attrs, batch.node_mask, e0, x, m, p)
         mu, logvar = self.mu_head(h), self.logvar_head(h)
         if self.training:
@@ -222,60 +234,118 @@ class StarsVAE(nn.Module):
             z = mu + torch.exp(0.5 * logvar) * eps
         else:
             z = mu
-        b, i, j = p.unbind(-1)
+        edge_recon, node_recon = self.decode(z, p, relation, ds, x.shape[1])
+        return dict(mu=mu, logvar=logvar, z=z, h=h, pair_index=p, edge_embedding=e0, edge_state=edge_state,
+                    edge_seq=x, edge_seq_mask=m,
+                    edge_recon=edge_recon, node_recon=node_recon, node_target=attrs, relation=relation,
+                    node_type=node_type, attention=attention, dataset=ds)
+
+    def decode(self, z: torch.Tensor, pair_index: torch.Tensor, relation: torch.Tensor,
+               dataset: str | None, num_steps: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Decoders from latents ``z [B,N,d_z]``: ``edge_recon [E, num_steps, 8]`` of the pairs
+        ``pair_index [E,3]`` (relations ``[E]``) and ``node_recon [B,N,d_v]`` (``None`` where the
+        dataset has no attributes). ``forward`` calls it with the sampled ``z`` (or ``mu``);
+        diagnostics call it with other latents (shuffled, zero)."""
+        b, i, j = pair_index.unbind(-1)
         if self.variant == "ho":
             dec_in = torch.cat([z[b, i], z[b, j]], dim=-1)
             dec = self.edge_decoders[SHARED]
             ndec = self.node_decoders[SHARED] if SHARED in self.node_decoders else None
         else:
             dec_in = torch.cat([z[b, i], z[b, j], self.core.edge_type_emb(relation)], dim=-1)
-            dec = self.edge_decoders[self._key(ds)]
-            ndec = self.node_decoders[self._key(ds)] if self._key(ds) in self.node_decoders else None
-        t = x.shape[1]
-        edge_recon = dec(dec_in).view(-1, dec[-1].out_features // 8, 8)[:, :t]
-        node_recon = ndec(z) if ndec is not None else None
-        return dict(mu=mu, logvar=logvar, z=z, h=h, pair_index=p, edge_embedding=e0, edge_seq=x, edge_seq_mask=m,
-                    edge_recon=edge_recon, node_recon=node_recon, node_target=attrs, relation=relation,
-                    node_type=node_type, attention=attention, dataset=ds)
+            dec = self.edge_decoders[self._key(dataset)]
+            ndec = self.node_decoders[self._key(dataset)] if self._key(dataset) in self.node_decoders else None
+        edge_recon = dec(dec_in).view(-1, dec[-1].out_features // 8, 8)[:, :num_steps]
+        return edge_recon, (ndec(z) if ndec is not None else None)
+
+    @torch.no_grad()
+    def edge_states(self, batch, which: str = "readout") -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-pair edge states of ``batch`` as dense tensors, in eval mode (no sampling).
+
+        ``which``: ``"encoder"`` the temporal edge encoder's output before message passing;
+        ``"updated"`` the edge states after message passing (He only: Ho does not update edges);
+        ``"readout"`` (default) what the edge-aware readout reads: He's updated states, Ho's
+        encoder embedding.
+
+        Returns ``(states [B, N, N, d_hidden] float32, valid [B, N, N] bool)``: entry
+        ``[b, i, j]`` is the pair "j seen from i" (the message j -> i); zero where the pair is
+        not valid at any step (``valid`` False), and on the diagonal.
+        """
+        if which not in ("readout", "encoder", "updated"):
+            raise ValueError(f"which must be 'readout', 'encoder' or 'updated', got {which!r}")
+        if which == "updated" and self.variant == "ho":
+            raise ValueError("STARS-Ho does not update edge states; use which='encoder'")
+        was = self.training
+        self.eval()
+        try:
+            out = self(batch)
+        finally:
+            self.train(was)
+        key = "edge_embedding" if which == "encoder" else "edge_state"
+        bsz, n = batch.node_mask.shape
+        p = out["pair_index"]
+        return (packed_to_dense(out[key].float(), p, (bsz, n, n)), pair_validity(p, (bsz, n, n)))
 
     def loss(self, out: dict, batch, beta: float) -> dict:
-        """Eq. 5 with masked means: ``lambda_v`` node MSE + sum_rho ``lambda_rho`` edge MSE + beta KL.
+        """Eq. 5: ``lambda_v`` node term + sum_rho ``lambda_rho`` edge term_rho + beta KL.
 
-        - edge MSE of relation rho: squared error summed over the valid steps and 8 channels of
-          every rho-pair in the batch, divided by their count (a masked mean);
-        - node MSE: mean over the (standardised) attributes of the nodes whose dataset and type
-          carry them;
+        ``config.objective = "paper"`` (the paper presets) is Eq. 5 as written, per graph:
+
+        - edge term of relation rho: sum over the batch's rho-pairs of the pair's MSE (its
+          squared error averaged over its valid steps x 8 channels), divided by ``B``;
+        - node term: sum over the nodes that carry attributes of their MSE (averaged over the
+          attribute width), divided by ``B``;
+        - KL: the full KL of every valid node (summed over latent dimensions), summed over
+          nodes, divided by ``B``.
+
+        ``"mean"`` (the small presets) uses masked means instead:
+
+        - edge term of relation rho: squared error summed over the valid steps and 8 channels of
+          every rho-pair in the batch, divided by their count;
+        - node term: mean over the (standardised) attributes of the nodes that carry them;
         - KL: averaged (``kl_reduction="mean"``) or summed over latent dimensions, then averaged
           over the valid nodes.
-        Means rather than the paper's sums keep the weights independent of batch and graph size.
+
+        Means keep the weights independent of batch and graph size; sums make beta mean what
+        the paper's beta means (docs/model.md, "Objective", gives the effective KL weight).
         Returns tensors: ``total, node, edge, kl`` and ``edge/<src->dst>`` per relation present.
         """
         c = self.config
+        paper = c.objective == "paper"
         x, m = out["edge_seq"].float(), out["edge_seq_mask"]
         w = m.to(x.dtype).unsqueeze(-1)
         sq = ((out["edge_recon"].float() - x) ** 2 * w).sum((1, 2))
         cnt = w.sum((1, 2)) * x.shape[-1]
         nrel = len(self.relation_names)
-        rel_sq = sq.new_zeros(nrel).index_add_(0, out["relation"], sq)
-        rel_cnt = sq.new_zeros(nrel).index_add_(0, out["relation"], cnt)
+        node_mask = batch.node_mask.bool()
+        graphs = float(node_mask.shape[0])
+        if paper:  # per pair: its own MSE; per relation: their sum
+            num = sq / cnt.clamp(min=1.0)
+            den = torch.ones_like(sq)
+        else:  # per relation: all squared errors over all valid entries
+            num, den = sq, cnt
+        rel_num = sq.new_zeros(nrel).index_add_(0, out["relation"], num)
+        rel_den = sq.new_zeros(nrel).index_add_(0, out["relation"], den)
         result: dict = {}
         edge = sq.new_zeros(())
         for r, name in enumerate(self.relation_names):
-            if float(rel_cnt[r]) > 0:  # host sync per relation (a handful) is cheap
-                term = rel_sq[r] / rel_cnt[r]
+            if float(rel_den[r]) > 0:  # host sync per relation (a handful) is cheap
+                term = rel_num[r] / graphs if paper else rel_num[r] / rel_den[r]
                 result[f"edge/{name}"] = term
                 edge = edge + c.lambda_edge.get(name, 1.0) * term
-        node_mask = batch.node_mask.bool()
         node = sq.new_zeros(())
         if out["node_recon"] is not None:
             sel = batch.has_attrs.bool() & node_mask
             if bool(sel.any()):
-                target = out["node_target"].float()
-                node = ((out["node_recon"].float() - target) ** 2)[sel].mean()
+                err = ((out["node_recon"].float() - out["node_target"].float()) ** 2)[sel]
+                node = err.mean(-1).sum() / graphs if paper else err.mean()
         mu, lv = out["mu"].float(), out["logvar"].float()
         kl_el = 0.5 * (mu.pow(2) + lv.exp() - 1.0 - lv)
-        kl_node = kl_el.mean(-1) if c.kl_reduction == "mean" else kl_el.sum(-1)
-        kl = (kl_node * node_mask).sum() / node_mask.sum().clamp(min=1)
+        if paper:
+            kl = (kl_el.sum(-1) * node_mask).sum() / graphs
+        else:
+            kl_node = kl_el.mean(-1) if c.kl_reduction == "mean" else kl_el.sum(-1)
+            kl = (kl_node * node_mask).sum() / node_mask.sum().clamp(min=1)
         total = c.lambda_node * node + edge + beta * kl
         result.update(total=total, node=node, edge=edge, kl=kl)
         return result
