@@ -347,7 +347,10 @@ def collate(items: Sequence[Window | Scenario], scaler: EdgeScaler | None = None
     p = pad_windows(windows)
     feats, emask = padded_edge_features(windows, p)
     if scaler is not None:
-        feats = scaler.transform(feats, emask)
+        if hasattr(scaler, "scalers"):  # DatasetScalers: each window by its dataset's scaler
+            feats = scaler.transform(feats, emask, [w.info.name for w in windows])
+        else:
+            feats = scaler.transform(feats, emask)
     pair_index = np.argwhere(emask.any(axis=-1))
     b, n = p["tau"].shape
 
@@ -394,7 +397,7 @@ def collate(items: Sequence[Window | Scenario], scaler: EdgeScaler | None = None
 # --------------------------------------------------------------------------- scaler, loader
 
 def fit_scaler(source, split: str | None = "train", num_steps: int | None = None, rate: float | None = None,
-               progress: bool = False) -> EdgeScaler:
+               progress: bool = False, config=None):
     """Fit an :class:`EdgeScaler` on the valid edges of the ``split`` windows, streaming.
 
     ``source`` is a :class:`WindowDataset` (its windows, split and resampling are used: a
@@ -402,24 +405,38 @@ def fit_scaler(source, split: str | None = "train", num_steps: int | None = None
     takes (stores/paths, with ``split``, ``num_steps``, ``rate``). Each window is featurised at
     its own N and T and added in dataset order; only masked (valid) edges count. This is the
     one scaler-fitting path (pretraining uses it).
+
+    ``config`` (a :class:`stars.config.StarsConfig`) picks the scaler: ``edge_scaler`` (its
+    kind) and ``edge_scaler_per_dataset`` (one :class:`stars.graph.DatasetScalers` entry per
+    dataset, fitted on that dataset's windows only, as the paper scales). Without it: one
+    standard :class:`EdgeScaler` over every window.
     """
+    from stars.graph import DatasetScalers
     ds = source if isinstance(source, WindowDataset) else WindowDataset(source, split=split, num_steps=num_steps,
                                                                          rate=rate)
     what = f"{ds.split} windows" if ds.split else "windows"
     if len(ds) == 0:
         raise UserError(f"no {what} to fit the edge scaler on")
-    scaler = EdgeScaler()
+    kw = {} if config is None else dict(kind=config.edge_scaler, clip_quantile=config.edge_clip_quantile)
+    per_dataset = config is not None and config.edge_scaler_per_dataset
+    if per_dataset:
+        scaler = DatasetScalers.new(sorted({st.info.name for st in ds.stores}), **kw)
+    else:
+        scaler = EdgeScaler(**kw)
     positions = range(len(ds))
     if progress:
         from stars.progress import progress as progress_bar
 
         positions = progress_bar(positions, desc="edge scaler", unit="window")
     for k in positions:
-        sc = ds[k].scenario
-        scaler.partial_fit(*edge_features(sc.tracks, sc.valid))
+        w = ds[k]
+        target = scaler[w.info.name] if per_dataset else scaler
+        target.partial_fit(*edge_features(w.scenario.tracks, w.scenario.valid))
     if not scaler.fitted:
-        raise UserError(f"the {what} hold no valid edge (no two agents ever observed together)")
-    if not (np.isfinite(scaler.sum).all() and np.isfinite(scaler.sumsq).all()):
+        raise UserError(f"the {what} hold no valid edge (no two agents ever observed together)"
+                        + (" in one of the datasets" if per_dataset else ""))
+    parts = list(scaler.scalers.values()) if per_dataset else [scaler]
+    if not all(np.isfinite(q.sum).all() and np.isfinite(q.sumsq).all() for q in parts):
         for k in range(len(ds)):  # only on this error path: name the first culprit
             w = ds[k]
             f, m = edge_features(w.scenario.tracks, w.scenario.valid)

@@ -31,6 +31,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "pretrain": ("stars.train", "pretrain a STARS graph VAE on one or more stores"),
     "encode": ("stars.encode", "write frozen per-node latents of a store"),
     "evaluate": ("evaluation.cli", "probe frozen latents against baselines and write a report"),
+    "diagnose": ("evaluation.diagnose", "latent diagnostics of a run on a store: active units, KL, reconstruction, probes"),
     "tune": ("evaluation.tune", "hyper-parameter search (Optuna, optional extra)"),
     "view": ("stars.viewer.cli", "write a rerun recording of a scene (viz extra)"),
     "scenarios": ("scenarios.cli", "list the scenario catalogue"),

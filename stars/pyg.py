@@ -62,6 +62,8 @@ def _arrays(window, info, scaler, scale) -> dict:
     sc, info, scaler, index = _window(window, info, scaler)
     feats, mask = edge_features(sc.tracks, sc.valid)
     if scaler is not None and scale:
+        if hasattr(scaler, "scalers"):  # DatasetScalers: the window's dataset's scaler
+            scaler = scaler[info.name]
         feats = scaler.transform(feats, mask)
     i, j = np.nonzero(mask.any(-1))  # row-major: (i, j) order, as the batch's pair_index
     n = sc.num_agents

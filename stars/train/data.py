@@ -78,7 +78,7 @@ def training_loaders(stores, config: StarsConfig, seed: int, scaler=None, progre
         raise UserError(f"{', '.join(str(s.path) for s in stores)}: no windows in the training split")
     if scaler is None:
         # every rank fits it (same windows, same order: the same float64 sums, bit for bit)
-        scaler = fit_scaler(train, progress=progress)
+        scaler = fit_scaler(train, progress=progress, config=config)
     train.scaler = scaler
     val = WindowDataset.for_config(stores, config, "val", scaler=scaler, cache=True)
     return (Loader.for_config(train, config, seed, shuffle=True),

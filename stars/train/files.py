@@ -146,9 +146,10 @@ def write_run_info(run_dir, seed: int, data_paths, specs, infos) -> None:
 
 
 def read_scaler(run_dir):
-    from stars.graph import EdgeScaler
+    """The run's edge scaler: one :class:`EdgeScaler` or per-dataset :class:`DatasetScalers`."""
+    from stars.graph import load_scaler
 
-    return EdgeScaler.load(Path(run_dir) / SCALER)
+    return load_scaler(Path(run_dir) / SCALER)
 
 
 # --------------------------------------------------------------------------- seed runs
