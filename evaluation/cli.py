@@ -25,54 +25,70 @@ from stars.errors import UserError
 
 
 def add_arguments(parser):
+    from evaluation.subsets import DEFAULT_FRACTIONS
+
+    fractions = " ".join(f"{f:g}" for f in DEFAULT_FRACTIONS)
     parser.add_argument("--run", action="append", default=None, metavar="RUN_DIR",
-                        help="pretrained run folder (repeat for several)")
-    parser.add_argument("--data", default=None, metavar="STORE.h5", help="the store to probe")
+                        help="pretrained run folder, or a folder of `stars pretrain --seeds` runs (one method "
+                             "over its pretraining seeds); repeat for several (default: none, baselines only)")
+    parser.add_argument("--data", default=None, metavar="STORE.h5",
+                        help="the store to probe (default: the experiment file's data)")
     parser.add_argument("--experiment", default=None, metavar="FILE.toml",
-                        help="experiment file (TOML or JSON, see docs/evaluation.md)")
+                        help="experiment file (TOML or JSON, see docs/evaluation.md; default: none)")
     parser.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                         help="label names, optionally NAME:CLASS,CLASS for the macro subset (default: every node and "
                              "graph label; pair labels such as same_group run only when named)")
-    parser.add_argument("--fractions", nargs="+", default=None, metavar="F", help="label fractions in (0, 1]")
-    parser.add_argument("--seeds", type=int, default=None, help="number of seeds (default 10)")
+    parser.add_argument("--fractions", nargs="+", default=None, metavar="F",
+                        help=f"label fractions in (0, 1] (default: {fractions})")
+    parser.add_argument("--seeds", type=int, default=None, help="number of label-subset seeds (default: 10)")
     parser.add_argument("--baseline-seeds", type=int, default=None,
-                        help="seeds for the costly baselines (mlp, random-forest, supervised)")
+                        help="seeds for the costly baselines (mlp, random-forest, supervised) (default: all seeds)")
     parser.add_argument("--baselines", nargs="*", default=None, metavar="NAME",
                         help="weighted-random mlp autoencoder random-forest random-encoder supervised "
                              "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
-    parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME", help="robot bystander")
+    parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME",
+                        help="robot bystander (default: none)")
     parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out", "kfold"),
-                        help="split: the store's train/val/test (default); leave-one-group-out: each "
+                        help="split: the store's train/val/test; leave-one-group-out: each "
                              "group (scene) is the test set in turn, the probe trained on the others; "
-                             "kfold: repeated stratified group k-fold (--folds x --repeats), pooled")
-    parser.add_argument("--folds", type=int, default=None, metavar="K", help="kfold: folds (default 5)")
+                             "kfold: repeated stratified group k-fold (--folds x --repeats), pooled "
+                             "(default: split)")
+    parser.add_argument("--folds", type=int, default=None, metavar="K", help="kfold: folds (default: 5)")
     parser.add_argument("--repeats", type=int, default=None, metavar="R",
-                        help="kfold: repetitions, each a new seeded partition (default 5)")
+                        help="kfold: repetitions, each a new seeded partition (default: 5)")
     parser.add_argument("--inner-val-fraction", type=float, default=None, metavar="F",
                         help="leave-one-group-out and kfold: share of the training groups' windows used "
-                             "for early stopping (default 0.15)")
+                             "for early stopping (default: 0.15)")
     parser.add_argument("--bootstrap", type=int, default=None, metavar="B",
-                        help="resamples of the 95%% bootstrap interval of each headline score "
-                             "(default 1000; 0: none)")
+                        help="resamples of the 95%% bootstrap interval of each headline score; 0: none "
+                             "(default: 1000)")
     parser.add_argument("--pair-readouts", nargs="+", default=None, metavar="NAME",
                         help="pair tasks: zcat ([z_i||z_j]) zsym ([z_i+z_j||abs(z_i-z_j)]) pre-mp "
-                             "(edge encoder before message passing) raw (pooled edge features; "
-                             "default: all four)")
-    parser.add_argument("--class-weight", action="store_true", default=None, help="balanced class weights")
-    parser.add_argument("--no-plots", action="store_true", help="skip the latent projections")
+                             "(edge encoder before message passing) raw (pooled edge features) "
+                             "(default: all four)")
+    parser.add_argument("--class-weight", action="store_true", default=None,
+                        help="balanced class weights (default: off)")
+    parser.add_argument("--no-plots", action="store_true",
+                        help="write no plots: no plots/ folder and no latent projections (default: off)")
     parser.add_argument("--allow-transfer", action="store_true", default=None,
-                        help="probe a store of another dataset than the run's (Ho only)")
+                        help="probe a store of another dataset than the run's, Ho only (default: off)")
     parser.add_argument("--out", default=None, help="report folder, e.g. reports/NAME (replaces an earlier "
-                        "report there; a folder holding other files needs --force)")
+                        "report there; a folder holding other files needs --force) (default: none, required)")
     parser.add_argument("--force", action="store_true",
                         help="write the report into a folder that holds other files, beside them "
-                             "(nothing that stars did not write is deleted or overwritten)")
+                             "(nothing that stars did not write is deleted or overwritten) (default: off)")
+    parser.add_argument("--threads", type=int, default=None, metavar="K",
+                        help="torch CPU threads of the probes and encoders (default: $STARS_EVAL_THREADS, else 1)")
     parser.add_argument("--predictions", default=None, metavar="FILE.csv",
-                        help="score external per-item predictions instead (see docs/evaluation.md)")
-    parser.add_argument("--classes", nargs="+", default=None, help="--predictions: class vocabulary")
-    parser.add_argument("--macro-classes", nargs="+", default=None, help="--predictions: macro-F1 subset")
-    parser.add_argument("--positive", default=None, help="--predictions: positive class of a binary task")
-    parser.add_argument("--no-progress", action="store_true")
+                        help="score external per-item predictions instead, see docs/evaluation.md (default: none)")
+    parser.add_argument("--classes", nargs="+", default=None,
+                        help="--predictions: class vocabulary (default: the classes in the file)")
+    parser.add_argument("--macro-classes", nargs="+", default=None,
+                        help="--predictions: macro-F1 subset (default: every class)")
+    parser.add_argument("--positive", default=None,
+                        help="--predictions: positive class of a binary task (default: none, multi-class)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress output on stderr (default: a bar on a terminal, plain lines in a log)")
 
 
 def _command_line(args) -> str:
@@ -126,6 +142,7 @@ def build_experiment(args):
         exp.class_weight = True
     if args.no_plots:
         exp.latent_plots = False
+        exp.plots = False
     if args.allow_transfer:
         exp.allow_transfer = True
     if not exp.data:
@@ -137,16 +154,21 @@ def build_experiment(args):
 
 
 def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | None = None,
-             extra_dirs: dict | None = None, force: bool = False) -> Path:
-    """Pretrain what the experiment asks, run it, write the report; returns the report folder."""
-    from evaluation.experiment import run_experiment
+             extra_dirs: dict | None = None, force: bool = False, threads: int | None = None) -> Path:
+    """Pretrain what the experiment asks, run it, write the report; returns the report folder.
+    ``threads``: torch's CPU threads (:func:`evaluation.experiment.eval_threads`)."""
+    import torch
+
+    from evaluation.experiment import eval_threads, run_experiment
     from evaluation.report import write_report
     from stars.outdir import OutDir
     from stars.store import Store
 
     t0 = time.perf_counter()
     out = Path(out)
+    n_threads = eval_threads(threads)
     OutDir(out, "evaluate", force=force).check()  # before the long work
+    torch.set_num_threads(n_threads)  # the pretraining an experiment asks for, too
     scratch = Path(tempfile.mkdtemp(dir=out.parent if out.parent.exists() else None, prefix=".eval-scratch-"))
     try:
         if exp.pretrain:
@@ -160,13 +182,13 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
                              overrides=p.get("overrides"))
                 if str(rd) not in exp.runs:
                     exp.runs.append(str(rd))
-        res = run_experiment(exp, out_dir=scratch, progress=progress)
+        res = run_experiment(exp, out_dir=scratch, progress=progress, threads=n_threads)
         with Store(exp.data) as s:
             desc = f"`{exp.data}` (dataset {s.info.name!r}, {len(s)} windows)"
         dirs = {"latents": scratch / "latents"}
         dirs.update(extra_dirs or {})
         write_report(res, out, title or exp.name, command, exp.to_dict(), desc,
-                     elapsed=time.perf_counter() - t0, extra_dirs=dirs, force=force)
+                     elapsed=time.perf_counter() - t0, extra_dirs=dirs, force=force, plots=exp.plots)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out
@@ -211,10 +233,15 @@ def run_predictions(args) -> int:
 def run(args) -> int:
     if args.predictions:
         return run_predictions(args)
+    from evaluation.experiment import eval_threads
+
+    eval_threads(args.threads)  # a bad --threads before anything else
     exp = build_experiment(args)
     if not args.out:
         raise UserError("--out is required (the report folder)")
-    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress, force=args.force)
-    print(f"wrote {out}/report.md, results.csv, results.json, plots/"
+    out = evaluate(exp, Path(args.out), _command_line(args), progress=not args.no_progress, force=args.force,
+                   threads=args.threads)
+    print(f"wrote {out}/report.md, results.csv, results.json"
+          + (", plots/" if (out / "plots").exists() else "")
           + (", latents/" if (out / "latents").exists() else ""))
     return 0

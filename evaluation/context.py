@@ -24,13 +24,14 @@ if TYPE_CHECKING:
 
 
 class Progress:
-    """The evaluation's progress bar (stderr); one :meth:`step` per (method instance, fold)."""
+    """The evaluation's progress (stderr, :func:`stars.progress.progress`: a bar on a terminal,
+    plain lines without carriage returns in a log, nothing when off); one :meth:`step` per
+    (method instance, fold)."""
 
     def __init__(self, total: int, enabled: bool):
-        from tqdm import tqdm
+        from stars.progress import progress
 
-        self.bar = tqdm(total=total, desc="evaluate", disable=not enabled, file=sys.stderr,
-                        dynamic_ncols=True)
+        self.bar = progress(total=total, desc="evaluate", unit="step", enabled=enabled, stream=sys.stderr)
 
     def step(self, what: str):
         self.bar.set_postfix_str(what[:60])
@@ -66,6 +67,7 @@ class Context:
     store: Any
     """The open :class:`stars.store.Store` of ``exp.data``."""
     runs: list[ProbedRun]
+    """One per ``--run`` (a seed folder: its first seed's run)."""
     names: list[str]
     """The runs' method names (``STARS-He``, ...), see ``experiment.method_names``."""
     tds: list[TaskData]
@@ -78,6 +80,10 @@ class Context:
     pcfg: ProbeConfig
     pcfg_pair: ProbeConfig
     mcfg: MLPConfig
+    members: list[list[ProbedRun]] = field(default_factory=list)
+    """Per ``--run``, the runs measured as its method: ``[run]``, or a seed folder's runs."""
+    pretrain_seeds: list[list[int] | None] = field(default_factory=list)
+    """Per ``--run``, its members' pretraining seeds (``None``: one run)."""
     bar: Progress | None = None
     memo: TaskMemo = field(default_factory=TaskMemo)
     plots: list = field(default_factory=list)

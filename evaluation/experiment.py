@@ -57,7 +57,8 @@ class Experiment:
     data: str = ""
     """The store whose labels are probed."""
     runs: list[str] = field(default_factory=list)
-    """Pretrained run folders; each becomes a method (its name from the run's variant)."""
+    """Pretrained run folders; each becomes a method (its name from the run's variant). A folder
+    of pretraining seed runs (``stars pretrain --seeds``) is one method measured over its seeds."""
     pretrain: list[dict] = field(default_factory=list)
     """Runs to pretrain first: ``{name, config, data: [stores], epochs, seed, overrides}``."""
     tasks: list[str] = field(default_factory=list)
@@ -86,6 +87,8 @@ class Experiment:
     """Supervised end-to-end baseline: ``{config, epochs}`` (default: the first He run's config)."""
     latent_plots: bool = True
     """Write PCA/t-SNE projections of node latents per run and node task."""
+    plots: bool = True
+    """Write the data-efficiency plots (``plots/``); false also skips the latent projections."""
     allow_transfer: bool = False
     """Probe a store of a dataset a run was not trained on (Ho only; He refuses)."""
     batch_size: int = 64
@@ -224,6 +227,25 @@ def load_run_checked(run_dir) -> ProbedRun:
     return ProbedRun(run_dir, run, run.model, run.config, run.infos, run.meta["datasets"], run.data)
 
 
+def load_runs_checked(run_dir) -> tuple[list[ProbedRun], list[int] | None]:
+    """The runs behind one ``--run``: ``([run], None)``, or a seed folder's runs and their
+    pretraining seeds (``stars.train.runs.seed_runs``). The runs of a seed folder must share one
+    configuration (they differ only in their seed)."""
+    from stars.train.runs import is_seed_folder, seed_runs
+
+    run_dir = Path(run_dir)
+    if not is_seed_folder(run_dir):
+        return [load_run_checked(run_dir)], None
+    members = [load_run_checked(d) for d in seed_runs(run_dir)]
+    first = members[0].config.to_dict()
+    for m in members[1:]:
+        diff = sorted(k for k, v in m.config.to_dict().items() if first.get(k) != v)
+        if diff:
+            raise UserError(f"{m.dir}: its configuration differs from {members[0].dir} in {diff}; the runs of "
+                            f"a seed folder ({run_dir}) must differ only in their seed")
+    return members, [int(m.loaded.seed) for m in members]
+
+
 def method_names(configs, run_dirs) -> list[str]:
     """``STARS-He`` / ``STARS-Ho`` per run; every run of a variant that appears more than once
     carries its folder name, e.g. ``STARS-Ho (ho-real)`` (never one bare name among them)."""
@@ -240,20 +262,35 @@ def method_names(configs, run_dirs) -> list[str]:
 
 # --------------------------------------------------------------------------- the experiment
 
+def eval_threads(threads: int | None = None) -> int:
+    """torch intra-op threads of an evaluation: ``threads`` (``--threads``), else the environment's
+    ``STARS_EVAL_THREADS``, else 1 (the probes' products are small, and on a shared machine extra
+    threads spin rather than help)."""
+    if threads is None:
+        raw = os.environ.get("STARS_EVAL_THREADS", "1")
+        try:
+            threads = int(raw)
+        except ValueError:
+            raise UserError(f"STARS_EVAL_THREADS={raw!r}: expected a whole number of threads") from None
+    if isinstance(threads, bool) or int(threads) < 1:
+        raise UserError(f"--threads {threads}: expected at least 1")
+    return int(threads)
+
+
 def run_experiment(exp: Experiment, out_dir: Path | None = None, progress: bool = True,
-                   tasks_override: list[Task] | None = None) -> Results:
-    """Run every method of ``exp`` on every task fold; returns :class:`Results` (nothing written)."""
+                   tasks_override: list[Task] | None = None, threads: int | None = None) -> Results:
+    """Run every method of ``exp`` on every task fold; returns :class:`Results` (nothing written).
+    ``threads``: torch's intra-op threads (:func:`eval_threads`)."""
     import torch
 
     from stars.store import Store
 
     exp.validate()
+    n_threads = eval_threads(threads)
     store = Store(exp.data)
     try:
         ctx = _context(exp, store, out_dir, tasks_override)
-        # One intra-op thread unless asked: the probes' products are small, and on a shared
-        # machine extra threads spin rather than help.
-        torch.set_num_threads(int(os.environ.get("STARS_EVAL_THREADS", "1")))
+        torch.set_num_threads(n_threads)
         planned = plan(ctx)
         ctx.bar = Progress(num_steps(planned, ctx.tds), progress)
         try:
@@ -285,11 +322,17 @@ def _context(exp: Experiment, store, out_dir, tasks_override) -> Context:
     if not tasks:
         raise UserError(f"{exp.data}: the store has no labels to probe")
     res = Results(fractions=list(exp.fractions), tasks=tasks, protocol=exp.protocol, n_boot=exp.bootstrap)
-    runs = [load_run_checked(r) for r in exp.runs]
-    for r in runs:
-        res.notes.extend(check_compatible(r.loaded, store, exp.allow_transfer))
+    loaded = [load_runs_checked(r) for r in exp.runs]
+    members = [m for m, _ in loaded]
+    runs = [m[0] for m in members]
+    for group in members:
+        for r in group:
+            for note in check_compatible(r.loaded, store, exp.allow_transfer):
+                if note not in res.notes:  # the runs of a seed folder share their notes
+                    res.notes.append(note)
     tds = task_folds(exp, table, tasks, res)
-    names = method_names([r.config for r in runs], [r.dir for r in runs])
+    res.record_classes(tds)
+    names = method_names([r.config for r in runs], [Path(d) for d in exp.runs])
     transfer = {}
     for name, r in zip(names, runs, strict=True):
         trained = [i.name for i in r.infos]
@@ -311,12 +354,22 @@ def _context(exp: Experiment, store, out_dir, tasks_override) -> Context:
     # The latent-space section fits its k-NN on the store's training split and scores it on the
     # test split; the other protocols have no such split (and a fold's would be one of many).
     split = exp.protocol == "split"
-    if not split and exp.latent_plots and runs and any(td.task.level == "node" for td in tds):
+    want_latents = exp.latent_plots and exp.plots
+    seeded = [n for n, (_, ps) in zip(names, loaded, strict=True) if ps is not None]
+    if seeded:
+        res.notes.append(f"{', '.join(seeded)}: measured over pretraining seeds (a folder of `stars pretrain "
+                         "--seeds` runs); tables show the mean ± std over pretraining x label-subset seeds, "
+                         "and the table 'Over pretraining seeds' the std across pretraining seeds of each "
+                         "seed's mean over label seeds; the random encoder draws one initialisation per "
+                         "pretraining seed" + ("; latent projections show the first seed's run."
+                                               if want_latents and split else "."))
+    if not split and want_latents and runs and any(td.task.level == "node" for td in tds):
         res.notes.append(f"Latent space (projections, silhouette, k-NN): skipped under {exp.protocol} "
                          "(it is measured on the store's own train/test split; run with --protocol split).")
     pcfg = ProbeConfig(**{**exp.probe, "class_weight": exp.class_weight or exp.probe.get("class_weight", False)})
     return Context(
         exp=exp, store=store, runs=runs, names=names, tds=tds, res=res, out_dir=out_dir,
-        pair_run_readouts=pair_run_readouts, want_plots=exp.latent_plots and split, pcfg=pcfg,
+        members=members, pretrain_seeds=[ps for _, ps in loaded],
+        pair_run_readouts=pair_run_readouts, want_plots=want_latents and split, pcfg=pcfg,
         pcfg_pair=dataclasses.replace(pcfg, class_weight=True) if exp.pair_class_weight else pcfg,
         mcfg=MLPConfig(**{**exp.mlp, "class_weight": exp.class_weight or exp.mlp.get("class_weight", False)}))

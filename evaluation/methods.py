@@ -10,7 +10,12 @@ instances (one per pretrained run for ``run`` and ``random-encoder``, one otherw
 - a task of a level it does not score is skipped, with ``skip_note`` once in the report.
 
 ``run_experiment`` loops over the planned instances and the task folds; the progress bar has
-one step per (instance, fold), so its total is :func:`num_steps` of the plan. ``predictions``
+one step per (instance, fold), so its total is :func:`num_steps` of the plan.
+
+A ``--run`` that is a folder of pretraining seeds (``stars pretrain --seeds``) is one instance
+with one *member* run per seed: ``run`` encodes each member, ``random-encoder`` draws one random
+initialisation per pretraining seed (seeded by it), and their probes' predictions go to the
+results stacked, each row carrying its ``pretrain_seed``. ``predictions``
 (external per-item predictions) reads a file instead of a store: ``stars evaluate --predictions``.
 """
 
@@ -52,8 +57,15 @@ class Instance:
     method: Method
     label: str
     run: ProbedRun | None = None
+    """The run (of a seed folder: its first seed's run, for what needs one architecture)."""
     plotted: set = field(default_factory=set)
     """Node tasks whose latents were already queued for projection."""
+    members: list = field(default_factory=list)
+    """Per-run methods: the runs behind it, ``[run]`` or one per pretraining seed."""
+    pretrain_seeds: list[int] | None = None
+    """The members' pretraining seeds (a seed folder), ``None`` for one run."""
+    run_name: str = ""
+    """Per-run methods: the STARS row of its run (``STARS-He``)."""
 
 
 @dataclass(frozen=True)
@@ -98,7 +110,8 @@ class Method:
         if why is not None:
             return [], why
         if self.per_run:
-            return [Instance(self, self.label(n), r) for r, n in zip(ctx.runs, ctx.names, strict=True)], None
+            return [Instance(self, self.label(n), r, members=list(m), pretrain_seeds=ps, run_name=n)
+                    for r, m, ps, n in zip(ctx.runs, ctx.members, ctx.pretrain_seeds, ctx.names, strict=True)], None
         return [Instance(self, self.label)], None
 
 
@@ -110,27 +123,42 @@ def _encode(ctx: Context, loaded, name: str):
                         with_pairs=ctx.has_pair and "pre-mp" in ctx.pair_run_readouts)
 
 
-def _latent_rows(ctx: Context, inst: Instance, lat, td: TaskData, ablations=()):
-    """A run's (or a random encoder's) frozen latents: pair readouts, or Eq. 7 and its ablations."""
+def _member_probes(ctx: Context, inst: Instance, lats: list, td: TaskData, suffix: str, key, readout):
+    """Probe ``readout(latents)`` of every member run; one row set ``inst.label + suffix``."""
+    outs = [ctx.probe(ctx.memo(td, (inst.label, k, key), readout, lat), td) for k, lat in enumerate(lats)]
+    label = inst.label + suffix
+    if inst.method.name == "random-encoder":
+        ctx.res.random_of[label] = inst.run_name + suffix
+    if inst.pretrain_seeds is None:
+        ctx.res.add_probe(label, td, outs[0], ctx.seeds)
+        return
+    preds = np.concatenate([o[0] for o in outs], axis=0)  # [K S, F, n]: pretraining seed-major
+    scores = None if outs[0][1] is None else np.concatenate([o[1] for o in outs], axis=0)
+    ctx.res.add(label, td, preds, ctx.seeds * len(lats), scores,
+                pretrain_seeds=[p for p in inst.pretrain_seeds for _ in ctx.seeds])
+
+
+def _latent_rows(ctx: Context, inst: Instance, lats: list, td: TaskData, ablations=()):
+    """The frozen latents of a run's members (or random encoders): pair readouts, or Eq. 7 and
+    its ablations."""
+    it = td.items
     if td.task.level == "pair":
         from evaluation.pairs import pair_readout
 
-        it = td.items
         for ro in ctx.pair_run_readouts:
-            x = ctx.memo(td, (inst.label, ro), pair_readout, ro, lat, it.window, it.node, it.node2)
-            ctx.res.add_probe(f"{inst.label} {PAIR_LABELS[ro]}", td, ctx.probe(x, td), ctx.seeds)
+            _member_probes(ctx, inst, lats, td, f" {PAIR_LABELS[ro]}", ro,
+                           lambda lat, ro=ro: pair_readout(ro, lat, it.window, it.node, it.node2))
         if ablations:
             ctx.note_once("Ablations (" + ", ".join(f"{a} only" for a in ablations) + "): " + PAIR_SKIP)
         return
-    x = ctx.memo(td, (inst.label, "full"), features, lat.mu, lat.window, lat.node, lat.tau, ctx.robot, td)
-    ctx.res.add_probe(inst.label, td, ctx.probe(x, td), ctx.seeds)
+    _member_probes(ctx, inst, lats, td, "", "full",
+                   lambda lat: features(lat.mu, lat.window, lat.node, lat.tau, ctx.robot, td))
     if ctx.want_plots and td.task.level == "node" and td.task.name not in inst.plotted:
         inst.plotted.add(td.task.name)
-        ctx.plots.append((inst.label, td, lat))
+        ctx.plots.append((inst.label, td, lats[0]))
     for ab in ablations:
-        x = ctx.memo(td, (inst.label, ab), features, lat.mu, lat.window, lat.node, lat.tau, ctx.robot, td,
-                     mode=ab)
-        ctx.res.add_probe(f"{inst.label} ({ab} only)", td, ctx.probe(x, td), ctx.seeds)
+        _member_probes(ctx, inst, lats, td, f" ({ab} only)", ab,
+                       lambda lat, ab=ab: features(lat.mu, lat.window, lat.node, lat.tau, ctx.robot, td, mode=ab))
 
 
 def _raw_probe(ctx: Context, label: str, key: str, rows, td: TaskData, mode="full"):
@@ -193,8 +221,20 @@ def _autoencoder(ctx, inst, state, td):
     ctx.res.add_probe(inst.label, td, ctx.probe(x, td), ctx.seeds)
 
 
+def _member_name(inst: Instance, k: int) -> str:
+    return inst.label if inst.pretrain_seeds is None else f"{inst.label} (pretraining seed {inst.pretrain_seeds[k]})"
+
+
+def _run_latents(ctx, inst):
+    return [_encode(ctx, m.loaded, _member_name(inst, k)) for k, m in enumerate(inst.members)]
+
+
 def _random_encoder_latents(ctx, inst):
-    return _encode(ctx, random_encoder(inst.run, ctx.seeds[0]), inst.label)
+    # one run: seeded by the first label seed (as before seed folders); a seed folder: one random
+    # initialisation per pretraining seed, seeded by it
+    seeds = [ctx.seeds[0]] if inst.pretrain_seeds is None else inst.pretrain_seeds
+    return [_encode(ctx, random_encoder(m, s), _member_name(inst, k))
+            for k, (m, s) in enumerate(zip(inst.members, seeds, strict=True))]
 
 
 def _supervised(ctx, inst, state, td):
@@ -223,8 +263,8 @@ def _random_encoder_label(name: str) -> str:
 REGISTRY: dict[str, Method] = {m.name: m for m in (
     Method("run", "STARS: the run's frozen mu, Eq. 7 readouts (pair readouts for pair tasks), linear probes",
            LEVELS, per_run=True, label=lambda name: name,
-           prepare=lambda ctx, inst: _encode(ctx, inst.run.loaded, inst.label),
-           apply=lambda ctx, inst, lat, td: _latent_rows(ctx, inst, lat, td, ctx.exp.ablations)),
+           prepare=_run_latents,
+           apply=lambda ctx, inst, lats, td: _latent_rows(ctx, inst, lats, td, ctx.exp.ablations)),
     Method("pair-raw", "the 8 edge features of (i, j) and (j, i), each averaged over its valid steps",
            ("pair",), label=PAIR_LABELS["raw"], apply=_pair_raw),
     Method("weighted-random", "each prediction drawn from the subset's training-label distribution",

@@ -10,6 +10,12 @@ Under leave-one-group-out every row also names its ``fold``: the held-out group,
 mean over the folds per seed: the headline) or ``pooled`` (every group's out-of-fold predictions
 concatenated per seed and scored once); the main tables and plots show the ``mean`` rows and a
 per-group table (with the mean and the pooled figure) follows them.
+
+The report opens with a summary (:mod:`evaluation.caveats`): per task its chance level and best
+rows, then the caveats found automatically. A method measured over pretraining seeds (a seed
+folder as ``--run``) has rows with ``pretrain_seed`` (a column of ``results.csv``) and a table of
+its spread over pretraining seeds (:mod:`evaluation.seedstats`). ``plots=False`` writes no
+``plots/`` folder.
 """
 
 from __future__ import annotations
@@ -22,12 +28,20 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.caveats import TaskView, caveats, summary_markdown
+from evaluation.fmt import METRIC_NAMES
+from evaluation.fmt import md as _md
+from evaluation.fmt import pct as _pct
+from evaluation.plots import efficiency_figure, save_figure
 from evaluation.results import Results
+from evaluation.seedstats import lookup as pretrain_lookup
+from evaluation.seedstats import pretrain_summary, pretrain_table
 from stars.outdir import OutDir
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
-"""Columns of ``results.csv``; leave-one-group-out adds ``fold`` after ``task``."""
-METRIC_NAMES = {"f1": "F1", "macro_f1": "macro F1", "ap": "average precision"}
+"""Columns of ``results.csv``; leave-one-group-out adds ``fold`` after ``task`` (kfold also
+``repeat``), and a method measured over pretraining seeds ``pretrain_seed`` after those."""
+__all__ = ["CSV_FIELDS", "METRIC_NAMES", "summarise", "write_report", "plot_efficiency"]
 
 
 def _has_folds(res: Results) -> bool:
@@ -99,25 +113,18 @@ def headline_description(res: Results, task) -> str:
     return ""
 
 
-def _md(name: str) -> str:
-    """A method name safe inside a Markdown table cell."""
-    return name.replace("|", "\\|")
-
-
-def _pct(f: float) -> str:
-    return f"{f * 100:g}%"
-
-
 def results_csv(res: Results) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     folds = _has_folds(res)
     repeats = any("repeat" in r for r in res.rows)
-    extra = ("fold",) * folds + ("repeat",) * repeats
+    pseeds = any("pretrain_seed" in r for r in res.rows)
+    extra = ("fold",) * folds + ("repeat",) * repeats + ("pretrain_seed",) * pseeds
     w.writerow(CSV_FIELDS[:2] + extra + CSV_FIELDS[2:])
     for r in res.rows:
         w.writerow([r["method"], r["task"], *([r.get("fold", "")] if folds else []),
-                    *([r.get("repeat", "")] if repeats else []), r["metric"],
+                    *([r.get("repeat", "")] if repeats else []),
+                    *([r.get("pretrain_seed", "")] if pseeds else []), r["metric"],
                     repr(float(r["fraction"])), r["seed"], repr(float(r["value"]))])
     return buf.getvalue()
 
@@ -130,7 +137,8 @@ def headline_table(res: Results, task, summary, metric: str | None = None) -> st
     metric = metric or task.headline
     ci = _intervals(res, task, fold) if metric == task.headline else {}
     methods = [m for m in res.methods if (m, task.name, metric, res.fractions[0]) in look]
-    n_max = max((look[(m, task.name, metric, res.fractions[0])]["n"] for m in methods), default=0)
+    n_max = max((look[(m, task.name, metric, res.fractions[0])]["n"] for m in methods
+                 if m not in res.pretrain_seeds), default=0)
     best = {}
     for f in res.fractions:
         vals = [look[(m, task.name, metric, f)]["mean"] for m in methods]
@@ -149,7 +157,12 @@ def headline_table(res: Results, task, summary, metric: str | None = None) -> st
             cells.append(txt)
         n = look[(m, task.name, metric, res.fractions[0])]["n"]
         unit = "runs" if fold == "pooled" and res.protocol == "kfold" else "seeds"
-        lines.append(f"| {_md(m)}{'' if n == n_max else f' ({n} {unit})'} | " + " | ".join(cells) + " |")
+        if m in res.pretrain_seeds:
+            k = len(res.pretrain_seeds[m])
+            note = f" ({k} pretraining x {n // k} {'label ' + unit if unit == 'seeds' else unit})"
+        else:
+            note = "" if n == n_max else f" ({n} {unit})"
+        lines.append(f"| {_md(m)}{note} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -206,49 +219,41 @@ def class_table(res: Results, task, summary, fraction: float) -> str:
     return "\n".join(lines)
 
 
-def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
-    """Headline metric against the labelled fraction (log axis), mean and +- std band per method."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    look = _lookup(summary, headline_fold(res, task))
-    shown = [m for m in res.methods if (m, task.name, task.headline, res.fractions[0]) in look]
-    many = len(shown) > 8  # legend beside the axes, and line styles once the 10 colours repeat
-    fig, ax = plt.subplots(figsize=(9.5 if many else 6.5, 4.2))
-    x = np.asarray(res.fractions) * 100
-    for k, m in enumerate(shown):
-        mean = np.array([look[(m, task.name, task.headline, f)]["mean"] for f in res.fractions])
-        std = np.array([look[(m, task.name, task.headline, f)]["std"] for f in res.fractions])
-        # up to 10 methods: tab10; more: tab20's 20 colours, then markers and line styles change
-        palette, n_col = (plt.get_cmap("tab20"), 20) if len(shown) > 10 else (plt.get_cmap("tab10"), 10)
-        colour = palette(k % n_col)
-        ax.plot(x, mean, marker="os^D"[k // n_col % 4], linestyle=("-", "--", ":", "-.")[k // n_col % 4],
-                color=colour, label=m)
-        ax.fill_between(x, mean - std, mean + std, alpha=0.15, color=colour)
-    if len(x) > 1:
-        ax.set_xscale("log")
-    ax.set_xticks(x)
-    ax.set_xticklabels([_pct(f) for f in res.fractions])
-    ax.set_xlabel("labelled training data")
+def _fold_label(res: Results, task) -> str:
     what = {"mean": " (mean over held-out groups)", "pooled": " (pooled out-of-fold)"}
-    ax.set_ylabel(METRIC_NAMES.get(task.headline, task.headline)
-                  + what.get(headline_fold(res, task) or ("mean" if _has_folds(res) else ""), ""))
-    ax.set_title(task.label)
-    ax.grid(alpha=0.3)
-    if many:
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    else:
-        ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return what.get(headline_fold(res, task) or ("mean" if _has_folds(res) else ""), "")
+
+
+def plot_efficiency(res: Results, task, summary, out: Path) -> Path:
+    """Headline metric against the labelled fraction (log axis), mean and +- std band (clipped to
+    [0, 1]) per method in its fixed colour, and the chance line (:mod:`evaluation.plots`)."""
+    look = _lookup(summary, headline_fold(res, task))
+    fig = efficiency_figure(res, task, look, _fold_label(res, task), res.chance.get(task.name))
+    return save_figure(fig, out)
+
+
+def task_views(res: Results, summary, psummary) -> list[TaskView]:
+    """Each task's headline numbers as the report shows them (for the summary and caveats)."""
+    views = []
+    for task in res.tasks:
+        fold = headline_fold(res, task)
+        look, plook = _lookup(summary, fold), pretrain_lookup(psummary, fold)
+        key = lambda m, f, t=task: (m, t.name, t.headline, f)  # noqa: E731
+        methods = [m for m in res.methods if all(key(m, f) in look for f in res.fractions)]
+        views.append(TaskView(
+            task=task, fractions=list(res.fractions),
+            mean={m: np.array([look[key(m, f)]["mean"] for f in res.fractions]) for m in methods},
+            std={m: np.array([look[key(m, f)]["std"] for f in res.fractions]) for m in methods},
+            ci=_intervals(res, task, fold),
+            pretrain_std={m: np.array([plook[key(m, f)]["std"] for f in res.fractions]) for m in methods
+                          if all(key(m, f) in plook for f in res.fractions)},
+            chance=res.chance.get(task.name)))
+    return views
 
 
 def render_markdown(res: Results, summary, title: str, command: str, config: dict,
-                    data_desc: str, elapsed: float | None) -> str:
+                    data_desc: str, elapsed: float | None, plots: bool = True, psummary=None,
+                    found: list[dict] | None = None) -> str:
     protocol = res.extra.get("protocol", "split")
     inner = (f"early stopping on an inner validation share ({res.extra.get('inner_val_fraction', 0.15):g}, "
              "seeded) of the training groups' windows; ")
@@ -276,6 +281,10 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
         parts += [f"**Transfer (allow_transfer):** probed on dataset {tr['probed']!r}; "
                   + "; ".join(f"{_md(m)} was pretrained on {', '.join(map(repr, d))}" for m, d in tr["runs"].items())
                   + ".", ""]
+    psummary = pretrain_summary(res) if psummary is None else psummary
+    views = task_views(res, summary, psummary)
+    found = caveats(res, views) if found is None else found
+    parts += [summary_markdown(res, views, found), "## Protocol", ""]
     parts += ["Frozen representations, one linear probe per task on standardised readouts "
               "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
               f"named in the method), {stopping}; nested stratified label subsets shared by every "
@@ -305,7 +314,15 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
         ci_line = interval_description(res, task)
         if ci_line:
             parts += [ci_line, ""]
+        if task.name in res.chance:
+            parts += [f"Chance level of the headline: {res.chance[task.name]:.3f} (best constant or "
+                      "stratified guess on the scored items).", ""]
         parts += [headline_table(res, task, summary), ""]
+        ptable = pretrain_table(res, task, psummary, headline_fold(res, task))
+        if ptable:
+            parts += ["Over pretraining seeds: per pretraining seed the mean over label seeds, then the mean ± "
+                      "std (ddof 0) of those means across pretraining seeds (the main table's ± pools both "
+                      "kinds of seed):", "", ptable, ""]
         if any(s["task"] == task.name and s["metric"] == "macro_f1_present" for s in summary):
             parts += ["Macro F1 over the classes present in the scored items (see the notes):", "",
                       headline_table(res, task, summary, metric="macro_f1_present"), ""]
@@ -318,8 +335,9 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
                       "groups with two classes or more; pooled: every group's out-of-fold predictions "
                       "scored at once; mean over seeds):", "",
                       fold_table(res, task, summary, res.fractions[-1]), ""]
-        parts += [f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", "",
-                  f"Per class at {_pct(res.fractions[-1])} of the labels:", "",
+        if plots:
+            parts += [f"![data efficiency]({'plots/' + _slug(task.name) + '.png'})", ""]
+        parts += [f"Per class at {_pct(res.fractions[-1])} of the labels:", "",
                   class_table(res, task, summary, res.fractions[-1]), ""]
         if len(res.fractions) > 1:
             parts += [f"Per class at {_pct(res.fractions[0])} of the labels:", "",
@@ -353,8 +371,9 @@ def _slug(s: str) -> str:
 
 def write_report(res: Results, out_dir, title: str, command: str, config: dict, data_desc: str,
                  elapsed: float | None = None, extra_dirs: dict[str, Path] | None = None,
-                 force: bool = False) -> Path:
-    """Write ``report.md``, ``results.csv``, ``results.json``, ``plots/`` into ``out_dir``.
+                 force: bool = False, plots: bool = True) -> Path:
+    """Write ``report.md``, ``results.csv``, ``results.json`` and (unless ``plots`` is false)
+    ``plots/`` into ``out_dir``.
 
     The report is built in a temporary folder and published by :class:`stars.outdir.OutDir`:
     it replaces an earlier report of ``stars evaluate`` and never deletes or overwrites anything
@@ -367,6 +386,8 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
     tmp = out.staging()
     try:
         summary = summarise(res)
+        psummary = pretrain_summary(res)
+        found = caveats(res, task_views(res, summary, psummary))
         (tmp / "results.csv").write_text(results_csv(res))
         (tmp / "results.json").write_text(json.dumps({
             "title": title, "command": command, "config": config,
@@ -377,11 +398,14 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
             "summary": summary, "rows": res.rows, "latent_space": res.latent_stats,
             "notes": res.notes, "extra": res.extra, "folds": res.folds, "protocol": res.protocol,
             "headline": res.headline, "intervals": res.intervals,
-            "interval_units": [dict(task=k[0], fold=k[1], groups=v) for k, v in res.interval_units.items()]},
+            "interval_units": [dict(task=k[0], fold=k[1], groups=v) for k, v in res.interval_units.items()],
+            "pretrain_seeds": res.pretrain_seeds, "pretrain_summary": psummary, "random_of": res.random_of,
+            "chance": res.chance, "class_counts": res.class_counts, "caveats": found},
             indent=1, sort_keys=True, default=str))
-        (tmp / "plots").mkdir()
-        for task in res.tasks:
-            plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")
+        if plots:
+            (tmp / "plots").mkdir()
+            for task in res.tasks:
+                plot_efficiency(res, task, summary, tmp / "plots" / f"{_slug(task.name)}.png")
         for name, d in (extra_dirs or {}).items():
             if d is not None and Path(d).exists():
                 shutil.move(str(d), str(tmp / name))
@@ -390,7 +414,7 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
                 res.notes.append(f"rerun recording of one test scene: `recording/{rrd.name}` "
                                  f"(open with `rerun recording/{rrd.name}`).")
         (tmp / "report.md").write_text(render_markdown(res, summary, title, command, config,
-                                                       data_desc, elapsed))
+                                                       data_desc, elapsed, plots, psummary, found))
         out.publish(tmp)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

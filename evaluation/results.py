@@ -3,6 +3,11 @@
 A :class:`TaskData` is one task under one protocol fold (the store's split is one fold named
 ``""``); :meth:`Results.add` scores a method's predictions ``[S, F, n_test]`` on it with
 :func:`evaluation.metrics.task_metrics` and appends one row per metric, seed and fraction.
+
+A method measured over pretraining seeds (a folder of ``stars pretrain --seeds`` runs given as
+one ``--run``) hands its runs' predictions stacked, ``[K S, F, n_test]``, with the pretraining
+seed of each: its rows carry ``pretrain_seed`` beside the label-subset ``seed``, and its headline
+interval resamples the test groups for the mean over all ``K S``.
 """
 
 from __future__ import annotations
@@ -56,7 +61,8 @@ class Results:
     """Every number of an experiment."""
 
     rows: list[dict] = field(default_factory=list)
-    """``{method, task, metric, fraction, seed, value}`` (and ``fold``, ``repeat`` under the other protocols)."""
+    """``{method, task, metric, fraction, seed, value}`` (and ``fold``, ``repeat`` under the other protocols,
+    ``pretrain_seed`` for a method measured over pretraining seeds)."""
     methods: list[str] = field(default_factory=list)
     tasks: list[Task] = field(default_factory=list)
     fractions: list[float] = field(default_factory=list)
@@ -84,38 +90,53 @@ class Results:
     :meth:`add_pooled` scores at once."""
     fold_classes: dict[tuple[str, str], int] = field(default_factory=dict, repr=False)
     """``{(task, fold): classes among its test items}``."""
+    pretrain_seeds: dict[str, list[int]] = field(default_factory=dict)
+    """``{method: its pretraining seeds}`` of the methods whose rows carry ``pretrain_seed``."""
+    random_of: dict[str, str] = field(default_factory=dict)
+    """``{random-encoder row: the STARS row of the run whose architecture it copies}``."""
+    class_counts: dict[str, dict] = field(default_factory=dict)
+    """``{task: {"all": items per class, "folds": {fold: {train, val, test: items per class}}}}``
+    (the store's split is the fold ``""``); see :meth:`record_classes`."""
+    chance: dict[str, float] = field(default_factory=dict)
+    """``{task: chance level of its headline on the headline's scored items}`` (:mod:`evaluation.chance`)."""
 
     def add(self, method: str, td: TaskData, preds: np.ndarray, seeds: list[int],
-            scores: np.ndarray | None = None):
+            scores: np.ndarray | None = None, pretrain_seeds: list[int] | None = None):
         """Score ``preds [S, F, n_test]`` (and positive-class ``scores``, pair tasks) and append the rows.
 
         Rows of a fold carry ``fold``; under the store's split the headline gets its interval and,
-        when classes are missing from the test split, ``macro_f1_present``.
+        when classes are missing from the test split, ``macro_f1_present``. ``pretrain_seeds``
+        (one per entry of ``seeds``): the pretraining seed of each prediction row, for a method
+        measured over pretraining seeds.
         """
         t = td.task
         scores = scores if t.level == "pair" else None
         m = task_metrics(td.y_test, preds, t.classes, t.binary, t.subset, scores=scores)
         if method not in self.methods:
             self.methods.append(method)
+        if pretrain_seeds is not None:
+            pretrain_seeds = [int(p) for p in pretrain_seeds]
+            self.pretrain_seeds[method] = sorted(set(pretrain_seeds) | set(self.pretrain_seeds.get(method, [])))
         extra = {"fold": td.fold} if td.fold else {}
         if td.fold:
-            self.oof.setdefault((method, t.name), []).append((td, preds, scores, list(seeds)))
+            self.oof.setdefault((method, t.name), []).append((td, preds, scores, list(seeds), pretrain_seeds))
             self.fold_classes[(t.name, td.fold)] = len(np.unique(td.y_test))
         else:
             m.update(self._present(t, td.y_test, preds))
             self._interval(method, t, "", td.y_test, preds, td.test_units, scores)
-        self._rows(method, t.name, m, seeds, extra)
+        self._rows(method, t.name, m, seeds, extra, pretrain_seeds)
 
     def add_probe(self, method: str, td: TaskData, out: tuple, seeds: list[int]):
         """:meth:`add` for a probe's ``(predictions, scores)``."""
         self.add(method, td, out[0], seeds, out[1])
 
-    def _rows(self, method, task_name, metrics, seeds, extra):
+    def _rows(self, method, task_name, metrics, seeds, extra, pretrain_seeds=None):
         for name, v in metrics.items():
             for s, seed in enumerate(seeds):
+                ps = {} if pretrain_seeds is None else {"pretrain_seed": int(pretrain_seeds[s])}
                 for f, frac in enumerate(self.fractions):
                     self.rows.append(dict(method=method, task=task_name, metric=name, fraction=frac,
-                                          seed=int(seed), value=float(v[s, f]), **extra))
+                                          seed=int(seed), value=float(v[s, f]), **ps, **extra))
 
     def _present(self, t: Task, y: np.ndarray, preds) -> dict[str, np.ndarray]:
         """``{"macro_f1_present": ...}`` when classes of the macro F1 are missing from ``y`` (and a note)."""
@@ -167,10 +188,12 @@ class Results:
         for r in self.rows:
             fold = r.get("fold", "")
             if fold not in ("", "mean", "pooled") and self.fold_classes.get((r["task"], fold), 2) >= 2:
-                acc.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r["seed"]), []).append(r["value"])
-        for (m, t, k, f, s), v in acc.items():
+                key = (r["method"], r["task"], r["metric"], r["fraction"], r["seed"], r.get("pretrain_seed"))
+                acc.setdefault(key, []).append(r["value"])
+        for (m, t, k, f, s, p), v in acc.items():
             self.rows.append(dict(method=m, task=t, metric=k, fraction=f, seed=s,
-                                  value=float(np.mean(v)), fold="mean"))
+                                  value=float(np.mean(v)), **({} if p is None else {"pretrain_seed": p}),
+                                  fold="mean"))
 
     def add_pooled(self):
         """Rows ``fold = "pooled"``: per method, task and seed (and repetition, kfold), the
@@ -182,8 +205,8 @@ class Results:
         for (method, task_name), parts in self.oof.items():
             if [p[0].fold for p in parts] != self.folds.get(task_name, []):
                 continue
-            seeds = parts[0][3]
-            if any(p[3] != seeds for p in parts):
+            seeds, pseeds = parts[0][3], parts[0][4]
+            if any(p[3] != seeds or p[4] != pseeds for p in parts):
                 continue
             t = parts[0][0].task
             repeats: dict[int, list] = {}
@@ -200,7 +223,7 @@ class Results:
                 m = task_metrics(y, preds, t.classes, t.binary, t.subset, scores=scores)
                 m.update(self._present(t, y, preds))
                 self._rows(method, task_name, m, seeds,
-                           {"fold": "pooled", **({"repeat": rep} if self.protocol == "kfold" else {})})
+                           {"fold": "pooled", **({"repeat": rep} if self.protocol == "kfold" else {})}, pseeds)
                 pooled.append((test, preds, scores))
             self._pooled_interval(method, t, parts[0][0].items, pooled)
 
@@ -218,8 +241,43 @@ class Results:
         units = items.group[test] if items.group is not None else test
         self._interval(method, t, "pooled", items.y[test], preds, units, scores)
 
+    def record_classes(self, tds: list[TaskData]):
+        """Items per class of every task (all its items) and of each fold's train/val/test."""
+        for td in tds:
+            C = len(td.task.classes)
+            c = self.class_counts.setdefault(td.task.name, {
+                "all": np.bincount(td.items.y, minlength=C).tolist(), "folds": {}})
+            c["folds"][td.fold] = {part: np.bincount(td.items.y[idx], minlength=C).tolist()
+                                   for part, idx in (("train", td.train), ("val", td.val), ("test", td.test))}
+
+    def _chance(self, t: Task) -> float | None:
+        """Chance level of the headline: on the test split, the pooled items, or per fold (mean)."""
+        from evaluation.chance import chance_level
+
+        folds = self.class_counts.get(t.name, {}).get("folds", {})
+        if not folds:
+            return None
+        fold = self.headline.get(t.name, "")
+        if fold == "":
+            return chance_level(t, folds[""]["test"]) if "" in folds else None
+        names = [f for f in self.folds.get(t.name, []) if f in folds]
+        if fold == "pooled":  # every item once (kfold: one repetition's folds)
+            if self.protocol == "kfold" and names:
+                first = names[0].split("f")[0]
+                names = [f for f in names if f.split("f")[0] == first]
+            return chance_level(t, np.sum([folds[f]["test"] for f in names], axis=0)) if names else None
+        vals = [chance_level(t, folds[f]["test"]) for f in names if np.count_nonzero(folds[f]["test"]) >= 2]
+        return float(np.mean(vals)) if vals else None
+
     def finish(self):
-        """After every method: pooled and mean rows, each task's headline and its intervals."""
+        """After every method: pooled and mean rows, each task's headline, its intervals and chance level."""
+        self._finish_folds()
+        for t in self.tasks:
+            c = self._chance(t)
+            if c is not None:
+                self.chance[t.name] = c
+
+    def _finish_folds(self):
         if self.protocol == "split":
             self.headline = {t.name: "" for t in self.tasks}
             return
@@ -252,7 +310,8 @@ class Results:
         vals: dict[str, dict[tuple, float]] = {}
         for r in self.rows:
             if r["task"] == t.name and r["metric"] == t.headline and r.get("fold") in folds:
-                vals.setdefault(r["method"], {})[(r["fold"], r["seed"], r["fraction"])] = r["value"]
+                seed = (r.get("pretrain_seed", -1), r["seed"])
+                vals.setdefault(r["method"], {})[(r["fold"], seed, r["fraction"])] = r["value"]
         for method, v in vals.items():
             seeds = sorted({k[1] for k in v})
             try:

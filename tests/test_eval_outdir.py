@@ -67,7 +67,7 @@ def test_out_at_a_run_or_data_folder_keeps_every_file(toy, which, capsys):
     after = snapshot(target)
     assert {k: v for k, v in after.items() if k in before} == before
     added = {k.split(os.sep)[0] for k in set(after) - set(before)}
-    assert added == {"report.md", "results.csv", "results.json", "plots", MARKER}
+    assert added == {"report.md", "results.csv", "results.json", MARKER}  # --no-plots: no plots/
     assert set(read_marker(target)) == added - {MARKER}
     # a second report (other numbers) replaces the first, and still nothing else
     first = (target / "results.csv").read_bytes()

@@ -40,7 +40,8 @@ def test_report_is_written_and_deterministic(toy):
     assert "stars evaluate" in report  # the exact command is recorded
     res = json.loads((d / "rep1" / "results.json").read_text())
     assert {"STARS-He", "Weighted random", "Random encoder (He)"} <= set(res["methods"])
-    assert (d / "rep1" / "plots" / "cause.png").stat().st_size > 0
+    assert not (d / "rep1" / "plots").exists()  # --no-plots: no plots/ folder at all
+    assert "plots/" not in report
     lines = a.decode().splitlines()
     assert lines[0] == "method,task,metric,fraction,seed,value"
     # method x task(2) x metrics x fractions(2) x seeds(2)

@@ -15,7 +15,7 @@ def test_quickstart_tiny(tmp_path, capsys):
     mine = out / "mine.txt"
     mine.write_text("not the quickstart's\n")
     stamp = mine.stat().st_mtime_ns
-    argv = ["quickstart", "--out", str(out), "--budget", "tiny", "--no-progress"]
+    argv = ["quickstart", "--out", str(out), "--budget", "tiny", "--no-progress", "--threads", "1"]
     # a folder holding a file the quickstart did not write: refused, unless --force
     assert main(argv) == 2
     assert "stars did not write" in capsys.readouterr().err
@@ -23,6 +23,9 @@ def test_quickstart_tiny(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert str((out / "report").resolve()) in printed
     report = (out / "report" / "report.md").read_text()
+    # the report's opening summary (chance levels, best rows, caveats) is printed at the end
+    summary = report[report.index("## Summary"):report.index("## Protocol")].strip()
+    assert summary in printed and "Caveats (found automatically)" in summary
     for method in ("STARS-Ho", "STARS-He", "Weighted random", "MLP (raw)", "Random encoder (He)"):
         assert method in report
     res = json.loads((out / "report" / "results.json").read_text())

@@ -6,7 +6,8 @@
    graph-level robot labels (competence, surprise, intention) against the weighted random
    baseline, the MLP on raw inputs and the random encoder;
 4. write the report (and a rerun recording of one scene when ``rerun`` is importable) into one
-   folder, whose path it prints.
+   folder, whose path it prints: :data:`DEFAULT_OUT` (``out/quickstart``, under the ``/out/`` entry
+   of the repository's ``.gitignore``, so a checkout stays clean) unless ``--out`` says otherwise.
 
 This is orchestration, so it lives in the wiring layer (``stars/commands``, beside the CLI): it
 is the one place besides :mod:`stars.cli` that may import every part (``sim``, ``evaluation``,
@@ -33,19 +34,26 @@ BUDGETS = {
     "tiny": dict(count=40, configs=("tiny-ho", "tiny-he"), epochs=1, seeds=2,
                  fractions=[0.25, 1.0], mlp={"max_epochs": 5}, plots=False),
 }
+DEFAULT_OUT = "out/quickstart"
+"""The quickstart's folder, relative to the working directory (``.gitignore`` covers ``/out/``)."""
 STORE = "synthetic.h5"
 ENTRIES = (STORE, f"{STORE}.summary.json", "runs", "report", ".recording")
 """What the quickstart writes into its folder (claimed before anything is written)."""
 
 
 def add_arguments(parser):
-    parser.add_argument("--out", default="quickstart", help="folder for everything (default ./quickstart)")
-    parser.add_argument("--budget", default="small", choices=sorted(BUDGETS), help="small (<= 10 min) or tiny (CI)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=DEFAULT_OUT,
+                        help=f"folder for everything (default: {DEFAULT_OUT}, ignored by git in a checkout)")
+    parser.add_argument("--budget", default="small", choices=sorted(BUDGETS),
+                        help="small (<= 10 min) or tiny (CI) (default: small)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of generation and pretraining (default: 0)")
+    parser.add_argument("--threads", type=int, default=1, metavar="K",
+                        help="torch CPU threads of pretraining and evaluation (default: 1)")
     parser.add_argument("--force", action="store_true",
                         help="replace an earlier quickstart in --out (only what it wrote), or write "
-                             "beside other files there (never over them)")
-    parser.add_argument("--no-progress", action="store_true")
+                             "beside other files there (never over them) (default: off)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress output on stderr (default: a bar on a terminal, plain lines in a log)")
 
 
 def run(args) -> int:
@@ -54,11 +62,14 @@ def run(args) -> int:
     from evaluation.cli import evaluate
     from evaluation.experiment import Experiment
     from sim.generate import generate_store
+    from stars.errors import UserError
     from stars.outdir import OutDir
     from stars.train import pretrain
     from stars.vocab import NODE_LABEL_CAUSE, ROBOT_LABELS
 
-    torch.set_num_threads(1)
+    if args.threads < 1:
+        raise UserError(f"--threads {args.threads}: expected at least 1")
+    torch.set_num_threads(args.threads)
     b = BUDGETS[args.budget]
     folder = OutDir(Path(args.out), "quickstart", force=args.force, keep_own=True)
     folder.check()
@@ -90,12 +101,29 @@ def run(args) -> int:
     if rec is not None:
         extra["recording"] = rec
     say("evaluating")
-    cmd = f"stars quickstart --out {args.out} --budget {args.budget} --seed {args.seed}"
-    report = evaluate(exp, out / "report", cmd, progress=progress, extra_dirs=extra)
+    cmd = (f"stars quickstart --out {args.out} --budget {args.budget} --seed {args.seed}"
+           + (f" --threads {args.threads}" if args.threads != 1 else ""))
+    report = evaluate(exp, out / "report", cmd, progress=progress, extra_dirs=extra, threads=args.threads)
     say("done")
+    summary = report_summary(report / "report.md")
+    if summary:
+        print(summary)
     print(f"quickstart finished in {time.perf_counter() - t0:.0f} s: {report.resolve()}/report.md "
           f"(store {store}, runs {', '.join(runs)})")
     return 0
+
+
+def report_summary(report_md: Path) -> str:
+    """The opening summary of a report (its chance levels, best rows and caveats), as printed at the end."""
+    try:
+        text = Path(report_md).read_text()
+    except OSError:
+        return ""
+    start = text.find("## Summary")
+    if start < 0:
+        return ""
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end >= 0 else len(text)].strip()
 
 
 def _recording(store, run_dir, out: Path, say):

@@ -1,0 +1,137 @@
+"""`stars evaluate --run SEED_FOLDER`: the K runs of `stars pretrain --seeds` are one method measured
+over pretraining seeds; the report's std over pretraining seeds is the one computed by hand."""
+
+import csv
+import io
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from evaluation.testing import write_toy_store
+from stars.cli import main
+
+torch.set_num_threads(1)
+SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def seeded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("evalseeds")
+    store = write_toy_store(d / "toy.h5", num=60)
+    runs = d / "he"
+    assert main(["pretrain", "--data", str(store), "--config", "tiny-he", "--out", str(runs), "--seeds",
+                 str(len(SEEDS)), "--epochs", "1", "--no-progress"]) == 0
+    return d, store, runs
+
+
+def _evaluate(store, run, out, *extra):
+    assert main(["evaluate", "--run", str(run), "--data", str(store), "--seeds", "2", "--fractions", "0.2", "1",
+                 "--baselines", "weighted-random", "random-encoder", "--no-plots", "--no-progress",
+                 "--out", str(out), *extra]) == 0
+    rows = list(csv.DictReader(io.StringIO((out / "results.csv").read_text())))
+    return rows, json.loads((out / "results.json").read_text()), (out / "report.md").read_text()
+
+
+@pytest.fixture(scope="module")
+def report(seeded):
+    d, store, runs = seeded
+    return _evaluate(store, runs, d / "rep")
+
+
+def test_rows_carry_the_pretraining_seed(report):
+    rows, res, _ = report
+    stars = [r for r in rows if r["method"] == "STARS-He"]
+    assert {(int(r["pretrain_seed"]), int(r["seed"])) for r in stars} == {(p, s) for p in SEEDS for s in (0, 1)}
+    assert {r["pretrain_seed"] for r in rows if r["method"] == "Weighted random"} == {""}
+    rnd = [r for r in rows if r["method"] == "Random encoder (He)"]
+    assert {int(r["pretrain_seed"]) for r in rnd} == set(SEEDS)
+    assert res["pretrain_seeds"] == {"STARS-He": list(SEEDS), "Random encoder (He)": list(SEEDS)}
+    assert res["random_of"] == {"Random encoder (He)": "STARS-He"}
+    # one method, one interval per fraction (the K runs pooled), not one per run
+    iv = [i for i in res["intervals"] if i["method"] == "STARS-He" and i["task"] == "cause"]
+    assert sorted(i["fraction"] for i in iv) == [0.2, 1.0]
+
+
+def test_pretraining_seed_std_equals_the_hand_computed_one(report):
+    rows, res, md = report
+    for method in ("STARS-He", "Random encoder (He)"):
+        for task, metric in (("cause", "macro_f1"), ("fast", "f1")):
+            for frac in (0.2, 1.0):
+                sel = [r for r in rows if (r["method"], r["task"], r["metric"]) == (method, task, metric)
+                       and float(r["fraction"]) == frac]
+                per_seed = [np.mean([float(r["value"]) for r in sel if int(r["pretrain_seed"]) == p]) for p in SEEDS]
+                want_std = float(np.sqrt(np.mean((np.array(per_seed) - np.mean(per_seed)) ** 2)))
+                got = next(s for s in res["pretrain_summary"] if (s["method"], s["task"], s["metric"],
+                                                                   s["fraction"]) == (method, task, metric, frac))
+                assert got["pretrain_seeds"] == list(SEEDS) and got["n"] == len(SEEDS)
+                assert got["per_seed"] == pytest.approx(per_seed, abs=1e-12)
+                assert got["std"] == pytest.approx(want_std, abs=1e-12)
+                # the main table pools all K x S rows
+                pooled = next(s for s in res["summary"] if (s["method"], s["task"], s["metric"], s["fraction"])
+                              == (method, task, metric, frac))
+                assert pooled["n"] == 2 * len(SEEDS)
+                assert pooled["mean"] == pytest.approx(np.mean([float(r["value"]) for r in sel]), abs=1e-12)
+    assert "Over pretraining seeds" in md and "STARS-He (3 pretraining x 2 label seeds)" in md
+    cause = next(s for s in res["pretrain_summary"] if (s["method"], s["task"], s["metric"], s["fraction"])
+                 == ("STARS-He", "cause", "macro_f1", 1.0))
+    assert f"{cause['mean']:.3f} ± {cause['std']:.3f}" in md
+
+
+def test_each_seed_run_is_probed_as_it_would_be_alone(seeded, report, tmp_path):
+    d, store, runs = seeded
+    rows, _, _ = report
+    for p in (0, 1):
+        alone, _, _ = _evaluate(store, runs / f"seed-{p}", tmp_path / f"alone{p}")
+        key = lambda r: (r["task"], r["metric"], r["fraction"], r["seed"])  # noqa: E731
+        mine = {key(r): r["value"] for r in rows if r["method"] == "STARS-He" and r["pretrain_seed"] == str(p)}
+        assert mine == {key(r): r["value"] for r in alone if r["method"] == "STARS-He"}
+        if p == 0:  # a single run's random encoder is seeded by the first label seed, 0: the same init
+            mine = {key(r): r["value"] for r in rows if r["method"] == "Random encoder (He)"
+                    and r["pretrain_seed"] == "0"}
+            assert mine == {key(r): r["value"] for r in alone if r["method"] == "Random encoder (He)"}
+
+
+def test_one_random_initialisation_per_pretraining_seed(seeded):
+    from evaluation.experiment import load_runs_checked
+    from evaluation.methods import random_encoder
+
+    _, _, runs = seeded
+    members, seeds = load_runs_checked(runs)
+    assert seeds == list(SEEDS)
+
+    def weights(k):
+        sd = random_encoder(members[k], seeds[k]).model.state_dict()
+        return {n: v for n, v in sd.items() if not n.startswith("attr_") and v.is_floating_point()}
+
+    a, b, a2 = weights(0), weights(1), weights(0)
+    assert all(torch.equal(a[n], a2[n]) for n in a)  # seeded: the same init again
+    assert any(not torch.equal(a[n], b[n]) for n in a)  # another seed, another init
+
+
+def test_seed_runs_of_different_configs_are_refused(seeded, tmp_path, capsys):
+    d, store, runs = seeded
+    bad = tmp_path / "mixed"
+    shutil.copytree(runs, bad)
+    cfg = json.loads((bad / "seed-2" / "config.json").read_text())
+    cfg["lr"] = float(cfg["lr"]) * 2
+    (bad / "seed-2" / "config.json").write_text(json.dumps(cfg))
+    rc = main(["evaluate", "--run", str(bad), "--data", str(store), "--out", str(tmp_path / "r"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'lr'" in err and "differ only in their seed" in err and "Traceback" not in err
+
+
+def test_kfold_pooled_rows_keep_the_pretraining_seed(seeded, tmp_path):
+    d, store, runs = seeded
+    rows, res, md = _evaluate(store, runs, tmp_path / "kf", "--protocol", "kfold", "--folds", "3",
+                              "--repeats", "1", "--tasks", "fast")
+    pooled = [r for r in rows if r["method"] == "STARS-He" and r["fold"] == "pooled"]
+    assert {int(r["pretrain_seed"]) for r in pooled} == set(SEEDS)
+    got = next(s for s in res["pretrain_summary"] if (s["method"], s["metric"], s["fraction"], s.get("fold"))
+               == ("STARS-He", "f1", 1.0, "pooled"))
+    per_seed = [np.mean([float(r["value"]) for r in pooled if r["metric"] == "f1" and float(r["fraction"]) == 1.0
+                         and int(r["pretrain_seed"]) == p]) for p in SEEDS]
+    assert got["std"] == pytest.approx(float(np.std(per_seed)), abs=1e-12)
+    assert "Over pretraining seeds" in md
