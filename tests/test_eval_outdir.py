@@ -70,7 +70,7 @@ def test_out_at_a_run_or_data_folder_keeps_every_file(toy, which, capsys):
     assert {k: v for k, v in after.items() if k in before and k != MARKER} == \
         {k: v for k, v in before.items() if k != MARKER}  # the marker gains the report's entries
     added = {k.split(os.sep)[0] for k in set(after) - set(before)}
-    assert added - {MARKER} == {"report.md", "results.csv", "results.json", "plots"}
+    assert added - {MARKER} == {"report.md", "results.csv", "results.json"}  # --no-plots: no plots/
     assert {n for n, w in read_marker(target).items() if w == "evaluate"} == added - {MARKER}
     # a second report (other numbers) replaces the first, and still nothing else
     first = (target / "results.csv").read_bytes()
