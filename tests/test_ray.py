@@ -108,9 +108,16 @@ def ray_session():
     """A small local Ray instance for this module's tests, stopped afterwards."""
     if not HAS_RAY:
         pytest.skip("ray is not installed (the ray extra: pip install 'stars-socialnav[ray]')")
+    import contextlib
+    import sys
+
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=80 * 1024**2, logging_level="WARNING")
+    # Ray's log handler keeps the stderr it sees at init: give it the process's own, not the
+    # capture of whichever test starts the module fixture (closed after that test, so a later
+    # Ray warning would print a "--- Logging error ---" traceback into another test's capture)
+    with contextlib.redirect_stderr(sys.__stderr__):
+        ray.init(num_cpus=2, include_dashboard=False, object_store_memory=80 * 1024**2, logging_level="WARNING")
     yield ray
     ray.shutdown()
 
