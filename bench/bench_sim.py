@@ -1,18 +1,30 @@
-"""Simulator speed: env steps/s (1 robot + 30 pedestrians, walls, labelling) vs PySocialForce.
+"""Simulator and generation speed, side by side in one run: env vs PySocialForce vs pymunk alone.
 
-Both engines start from the same state (positions, velocities toward the goals, goals, walls of
-the ``crowd_navigation`` layout plus two interior walls) and advance the same simulated time
-per step (0.1 s). Ours: one ``CrowdEnv`` step = built-in policies for every agent + 2 pymunk
-steps of 0.05 s + observations + reward; every 78 steps (one 8 s window at 5 Hz) the window is
-labelled (``stars.labels.label_actions`` and ``robot_labels``). PySocialForce (optional, the
-``bench`` extra: ``pip install pysocialforce``) runs its default extended social force with the
-same walls as obstacle lines (its default 10 points per metre), ``step_width = 0.1``.
-Also reports windows/s of ``generate_store`` (the whole catalogue, balanced mix, one worker).
-Each engine runs ``--repeat`` times, interleaved; the best run of each is reported.
+1. **Env step at 3 and 30 pedestrians**, with walls and without. All engines start from the
+   same state (positions, velocities toward the goals, goals; walls of the ``crowd_navigation``
+   layout plus two interior walls, 60 m in all) and advance 0.1 s per step:
+   - *stars*: one ``CrowdEnv.step_array(builtin_actions())`` (built-in policies for every
+     agent, 2 pymunk steps of 0.05 s, observations, reward), the state recorded every other
+     step, and every 78 steps (one 8 s window at 5 Hz) the window labelled
+     (``stars.labels.label_actions`` and ``robot_labels``);
+   - *PySocialForce* (optional, the ``bench`` extra: ``pip install pysocialforce``): its default
+     extended social force, walls as obstacle lines at its default 10 points per metre,
+     ``step_width = 0.1``;
+   - *pymunk alone* (the floor): the same bodies and walls, velocities set in bulk
+     (``pymunk.batch``), 2 steps of 0.05 s, positions read back in bulk.
+2. **Scaling over 3-300 pedestrians** at a constant density (0.15 per m^2: an open square room
+   that grows with the crowd, its 4 walls), the same three engines; the log-log slope between
+   neighbouring sizes (1 = linear) and our labelling's share.
+3. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
+   (this process and its workers) with 1 and 2 workers, on a crowded mix (crowd_navigation,
+   robot_crowding, perpendicular_traffic, parallel_traffic) and on the default (whole catalogue,
+   balanced), and the 2-worker speed-up in wall time.
 
-Run on one core::
+Times are CPU seconds of the engine's process (every engine here is single-threaded), so other
+load on a shared machine disturbs them less than wall time; each engine runs ``--repeat``
+times, interleaved, and the best run counts.
 
-    OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python bench/bench_sim.py [--steps 400] [--json out.json]
+    OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python bench/bench_sim.py [--quick] [--json out.json]
 """
 
 from __future__ import annotations
@@ -25,6 +37,8 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_
 import argparse  # noqa: E402
 import json  # noqa: E402
 import logging  # noqa: E402
+import math  # noqa: E402
+import resource  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -32,111 +46,259 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 DT = 0.1
+WINDOW_STEPS = 78
+"""Env steps per labelled window (8 s at 5 Hz recorded from a 10 Hz env)."""
 N_PEDS = 30
+DENSITY = 30 / 14.0**2
+"""Pedestrians per m^2 of the scaling runs (crowd_navigation's 14 m room with 30 people)."""
+CROWDED = "crowd_navigation,robot_crowding,perpendicular_traffic,parallel_traffic"
 
 
-def start_state(seed: int = 0):
+def start_state(n_peds: int = N_PEDS, seed: int = 0, walls: bool = True):
+    """The ``crowd_navigation`` family with ``n_peds`` pedestrians and two interior walls."""
     from scenarios.catalogue import load_catalogue
 
     fam = load_catalogue()["crowd_navigation"]
-    spec = fam.sample(np.random.default_rng(seed), num_pedestrians=N_PEDS)
+    spec = fam.sample(np.random.default_rng(seed), num_pedestrians=n_peds)
     extra = np.array([[-3.0, 3.5, -3.0, 5.5], [3.0, -5.5, 3.0, -3.5]])  # two interior walls
-    spec.walls = np.concatenate([spec.walls, extra])
+    spec.walls = np.concatenate([spec.walls, extra]) if walls else np.zeros((0, 4))
     return spec
 
 
-def bench_ours(spec, steps: int) -> dict:
+def crowd_state(n_peds: int, seed: int = 0):
+    """``n_peds`` pedestrians crossing an open square room sized for :data:`DENSITY`."""
+    from dataclasses import replace
+
+    from scenarios.catalogue import PED_RADIUS
+    from scenarios.layouts import open_room
+    from stars.vocab import ACTIONS
+
+    rng = np.random.default_rng(seed)
+    side = max(8.0, math.sqrt((n_peds + 1) / DENSITY))
+    h = side / 2 - 0.6
+    lay = open_room(side)
+    pos, rad = [np.array([-h, 0.0])], [0.3]
+    while len(pos) < n_peds + 1:
+        p = rng.uniform(-h, h, 2)
+        r = rng.uniform(*PED_RADIUS)
+        if (np.linalg.norm(np.array(pos) - p, axis=1) - np.array(rad) - r).min() > 0.15:
+            pos.append(p)
+            rad.append(r)
+    pos = np.array(pos)
+    goal = np.clip(-pos + rng.normal(0, 1.0, pos.shape), -h, h)
+    goal[0] = (h, 0.0)
+    modes = rng.choice([ACTIONS.index(m) for m in ("avoid", "yield", "not_consider")], n_peds + 1)
+    modes[0] = -1
+    template = start_state(1, seed)
+    speed = rng.uniform(1.1, 1.4, n_peds + 1)
+    speed[0] = 1.0
+    is_robot = np.arange(n_peds + 1) == 0
+    return replace(
+        template, walls=lay.walls.copy(), pos=pos, waypoints=goal[:, None, :], speed=speed,
+        radius=np.array(rad), mass=np.where(is_robot, 30.0, 70.0),
+        max_speed=np.where(is_robot, 1.2 * speed, np.maximum(1.9, 1.4 * speed)),
+        max_accel=np.where(is_robot, 1.5, 2.5), delay=np.zeros(n_peds + 1), modes=modes,
+        group=np.zeros(n_peds + 1, np.int64))
+
+
+def bench_ours(spec, steps: int, label: bool = True) -> dict:
     from sim.env import CrowdEnv
     from stars.labels import label_actions, robot_labels
 
     # everyone stays for the whole run, as in PySocialForce (no one leaves at a goal)
     env = CrowdEnv(spec=spec, control_rate=1 / DT, max_cycles=10**9, leave_at_goal=False)
     env.reset(seed=0)
-    window = 78
-    buf = np.zeros((spec.num_agents, window // 2 + 1, 3))
+    buf = np.zeros((spec.num_agents, WINDOW_STEPS // 2 + 1, 3))
     valid = np.ones(buf.shape[:2], bool)
-    t0 = time.perf_counter()
+    t_label = 0.0
+    t0 = time.process_time()
     for k in range(steps):
         env.step_array(env.builtin_actions())
         if k % 2 == 0:
             j = (k // 2) % buf.shape[1]
             buf[:, j, :2] = env.pos
             buf[:, j, 2] = env.heading
-        if (k + 1) % window == 0:
+        if label and (k + 1) % WINDOW_STEPS == 0:
+            tl = time.process_time()
             label_actions(buf, valid, 0, 5.0)
             robot_labels(buf, valid, 0, 5.0, goal=spec.goal[0])
-    dt = time.perf_counter() - t0
-    return {"engine": "stars CrowdEnv (pymunk, labelling)", "steps": steps, "seconds": dt}
+            t_label += time.process_time() - tl
+    return {"steps": steps, "seconds": time.process_time() - t0, "label_seconds": t_label}
 
 
-def bench_psf(spec, steps: int) -> dict | None:
+def _psf():
     try:
         logging.disable(logging.CRITICAL)
         import pysocialforce as psf
     except ImportError:
         return None
+    return psf
+
+
+def bench_psf(spec, steps: int) -> dict | None:
+    psf = _psf()
+    if psf is None:
+        return None
     e = spec.waypoints[:, 0] - spec.pos
     e /= np.linalg.norm(e, axis=1, keepdims=True)
     state = np.concatenate([spec.pos, e * spec.speed[:, None], spec.goal], axis=1)
-    obstacles = [(w[0], w[2], w[1], w[3]) for w in spec.walls]  # (x0, x1, y0, y1)
+    obstacles = [(w[0], w[2], w[1], w[3]) for w in spec.walls] or None  # (x0, x1, y0, y1)
     cfg = Path(tempfile.mkdtemp()) / "psf.toml"
     cfg.write_text(f"[scene]\nstep_width = {DT}\nenable_group = false\n")
     sim = psf.Simulator(state.copy(), obstacles=obstacles, config_file=str(cfg))
     sim.step(2)  # numba compilation outside the timing
     sim = psf.Simulator(state.copy(), obstacles=obstacles, config_file=str(cfg))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     sim.step(steps)
-    dt = time.perf_counter() - t0
-    return {"engine": f"PySocialForce {getattr(psf, '__version__', '')} (walls)".replace("  ", " "),
-            "steps": steps, "seconds": dt}
+    return {"steps": steps, "seconds": time.process_time() - t0}
 
 
-def bench_generate(count: int) -> dict:
-    from sim.generate import generate_store
+def bench_floor(spec, steps: int) -> dict:
+    """pymunk alone: the same bodies and walls, velocities in and positions out in bulk."""
+    import pymunk
+    import pymunk.batch
+
+    space = pymunk.Space()
+    space.collision_slop, space.iterations, space.collision_bias = 0.005, 20, 1e-5
+    for i in range(spec.num_agents):
+        body = pymunk.Body(float(spec.mass[i]), math.inf)
+        body.position = tuple(spec.pos[i])
+        space.add(body, pymunk.Circle(body, float(spec.radius[i])))
+    for w in spec.walls:
+        space.add(pymunk.Segment(space.static_body, tuple(w[:2]), tuple(w[2:]), 0.02))
+    e = spec.waypoints[:, 0] - spec.pos
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    vel = np.zeros((spec.num_agents + (len(spec.walls) > 0), 2))
+    vel[: spec.num_agents] = e * spec.speed[:, None]
+    put, get = pymunk.batch.Buffer(), pymunk.batch.Buffer()
+    put.set_float_buf(vel)
+    fv, fp = pymunk.batch.BodyFields.VELOCITY, pymunk.batch.BodyFields.POSITION
+    t0 = time.process_time()
+    for _ in range(steps):
+        pymunk.batch.set_space_bodies(space, fv, put)
+        space.step(DT / 2)
+        space.step(DT / 2)
+        get.clear()
+        pymunk.batch.get_space_bodies(space, fp, get)
+        np.frombuffer(get.float_buf(), np.float64)
+    return {"steps": steps, "seconds": time.process_time() - t0}
+
+
+def _best(runs):
+    runs = [r for r in runs if r is not None]
+    if not runs:
+        return None
+    r = min(runs, key=lambda r: r["seconds"])
+    return dict(r, ms_per_step=1e3 * r["seconds"] / r["steps"])
+
+
+def compare(spec, steps: int, repeat: int) -> dict:
+    """Interleaved runs of the three engines on one start state; the best run of each."""
+    ours, theirs, floor = [], [], []
+    for _ in range(repeat):
+        ours.append(bench_ours(spec, steps))
+        theirs.append(bench_psf(spec, steps if spec.num_agents < 150 else max(20, steps // 4)))
+        floor.append(bench_floor(spec, steps))
+    return {"stars": _best(ours), "pysocialforce": _best(theirs), "pymunk": _best(floor)}
+
+
+def _fmt(x, spec=".3f"):
+    return "-" if x is None else format(x, spec)
+
+
+def bench_generate(scenarios: str | None, count: int, workers: int) -> dict:
+    from sim.generate import GenerateConfig, generate_store
 
     with tempfile.TemporaryDirectory() as d:
-        generate_store(Path(d) / "g.h5", count=3, seed=99, progress=False)  # warm imports
-        t0 = time.perf_counter()
-        generate_store(Path(d) / "g.h5", count=count, seed=0, progress=False)
-        return {"windows": count, "seconds": time.perf_counter() - t0}
+        generate_store(GenerateConfig(out=Path(d) / "w.h5", scenarios=scenarios, count=2 * workers, seed=99,
+                                      workers=workers, progress=False, summary_file=False))  # warm
+        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0, p0 = time.perf_counter(), time.process_time()
+        generate_store(GenerateConfig(out=Path(d) / "g.h5", scenarios=scenarios, count=count, seed=0,
+                                      workers=workers, progress=False, summary_file=False))
+        wall, cpu = time.perf_counter() - t0, time.process_time() - p0
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu += (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+    return {"windows": count, "workers": workers, "seconds": wall, "cpu_seconds": cpu,
+            "windows_per_s": count / wall, "windows_per_cpu_s": count / cpu}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--windows", type=int, default=60)
+    ap.add_argument("--steps", type=int, default=4 * WINDOW_STEPS, help="env steps per run (default 312)")
+    ap.add_argument("--windows", type=int, default=120, help="windows per generation run (default 120)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per engine; the best counts")
+    ap.add_argument("--sizes", default="3,10,30,100,300", help="pedestrian counts of the scaling table")
+    ap.add_argument("--quick", action="store_true", help="fewer steps, windows and repeats (a smoke run)")
     ap.add_argument("--json", default=None, help="also write the results here")
     a = ap.parse_args(argv)
-    spec = start_state()
-    # interleave the engines and keep each one's best run: on a shared machine the load
-    # changes from second to second, and the best run is the least disturbed
-    ours, theirs = [], []
-    for _ in range(a.repeat):
-        ours.append(bench_ours(spec, a.steps))
-        theirs.append(bench_psf(spec, a.steps))
-    rows = [min(ours, key=lambda r: r["seconds"])]
-    psf_row = None if theirs[0] is None else min(theirs, key=lambda r: r["seconds"])
-    if psf_row is None:
-        print("PySocialForce is not installed (pip install 'stars-socialnav[bench]'); comparison skipped")
-    else:
-        rows.append(psf_row)
-    print(f"\n1 robot + {N_PEDS} pedestrians, {len(spec.walls)} wall segments, {DT} s per step, one core\n")
-    print("| engine | steps | steps/s | simulated s per wall s |")
-    print("|---|---:|---:|---:|")
-    for r in rows:
-        r["steps_per_s"] = r["steps"] / r["seconds"]
-        print(f"| {r['engine']} | {r['steps']} | {r['steps_per_s']:.0f} | {r['steps_per_s'] * DT:.1f} |")
-    out = {"env": rows}
-    if psf_row is not None:
-        ratio = rows[0]["steps_per_s"] / psf_row["steps_per_s"]
-        out["ratio_vs_pysocialforce"] = ratio
-        print(f"\nratio stars / PySocialForce: {ratio:.2f}x (target >= 3x)")
-    g = bench_generate(a.windows)
-    g["windows_per_s"] = g["windows"] / g["seconds"]
-    out["generate"] = g
-    print(f"generate_store: {g['windows']} windows (8 s at 5 Hz, whole catalogue) in {g['seconds']:.1f} s "
-          f"= {g['windows_per_s']:.1f} windows/s on one worker")
+    if a.quick:
+        a.steps, a.windows, a.repeat = 2 * WINDOW_STEPS, 24, 1
+    out: dict = {"machine": f"{os.cpu_count()} CPUs, numpy {np.__version__}"}
+    if _psf() is None:
+        print("PySocialForce is not installed (pip install 'stars-socialnav[bench]'); its columns are '-'")
+
+    # 1. env step against PySocialForce and the floor
+    print(f"\n## Env step ({DT} s simulated, best of {a.repeat}, CPU ms per step)\n")
+    print("| pedestrians | walls | stars | PySocialForce | pymunk alone | stars vs PySocialForce | stars / floor |")
+    print("|---:|---|---:|---:|---:|---:|---:|")
+    rows = []
+    for n in (3, N_PEDS):
+        for walls in (True, False):
+            res = compare(start_state(n, walls=walls), a.steps, a.repeat)
+            s, p, f = res["stars"], res["pysocialforce"], res["pymunk"]
+            ratio = None if p is None else p["ms_per_step"] / s["ms_per_step"]
+            floor = s["ms_per_step"] / f["ms_per_step"]
+            rows.append({"pedestrians": n, "walls": walls, **{k: v["ms_per_step"] if v else None for k, v in res.items()},
+                         "ratio_vs_pysocialforce": ratio, "ratio_vs_floor": floor})
+            print(f"| {n} | {'60 m' if walls else 'none'} | {s['ms_per_step']:.3f} | {_fmt(p and p['ms_per_step'])} "
+                  f"| {f['ms_per_step']:.4f} | {_fmt(ratio, '.2f')}x | {floor:.1f}x |")
+    out["env"] = rows
+    main_row = next(r for r in rows if r["pedestrians"] == N_PEDS and r["walls"])
+    if main_row["ratio_vs_pysocialforce"] is not None:
+        out["ratio_vs_pysocialforce"] = main_row["ratio_vs_pysocialforce"]
+    print("\ntargets at 30: >= 10x PySocialForce with walls, >= 2x without, <= 10x the floor; at 3: >= 1x")
+
+    # 2. scaling at constant density
+    sizes = [int(x) for x in a.sizes.split(",")]
+    print(f"\n## Scaling at {DENSITY:.3f} pedestrians per m^2 (open room, 4 walls; CPU ms per step)\n")
+    print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    scal, prev = [], None
+    for n in sizes:
+        steps = a.steps if n <= 100 else max(WINDOW_STEPS, a.steps // 2)
+        res = compare(crowd_state(n), steps, max(1, a.repeat - (n > 100)))
+        s, p, f = res["stars"], res["pysocialforce"], res["pymunk"]
+        row = {"pedestrians": n, "stars": s["ms_per_step"], "labelling": 1e3 * s["label_seconds"] / s["steps"],
+               "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"]}
+        slope = psl = None
+        if prev is not None:
+            k = math.log(n / prev["pedestrians"])
+            slope = math.log(row["stars"] / prev["stars"]) / k
+            if row["pysocialforce"] and prev["pysocialforce"]:
+                psl = math.log(row["pysocialforce"] / prev["pysocialforce"]) / k
+        row.update(slope=slope, pysocialforce_slope=psl)
+        scal.append(row)
+        prev = row
+        print(f"| {n} | {row['stars']:.3f} | {row['labelling']:.3f} | {_fmt(row['pysocialforce'])} | {row['pymunk']:.4f} "
+              f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} |")
+    out["scaling"] = scal
+
+    # 3. generation
+    print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
+    print("| mix | workers | wall s | windows/s | windows per CPU-second | speed-up |")
+    print("|---|---:|---:|---:|---:|---:|")
+    gen = {}
+    for name, sc in (("crowded", CROWDED), ("default", None)):
+        one = bench_generate(sc, a.windows, 1)
+        two = bench_generate(sc, a.windows, 2)
+        two["speedup"] = one["seconds"] / two["seconds"]
+        gen[name] = {"1": one, "2": two}
+        for g in (one, two):
+            print(f"| {name} | {g['workers']} | {g['seconds']:.1f} | {g['windows_per_s']:.1f} | "
+                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
+    print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers")
+    out["generate"] = dict(gen["default"]["1"], crowded=gen["crowded"], default=gen["default"])
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -42,7 +42,7 @@ def run(args) -> int:
 
     from evaluation.cli import evaluate
     from evaluation.experiment import Experiment
-    from sim.generate import generate_store
+    from sim.generate import GenerateConfig, generate_store
     from stars.train import pretrain
     from stars.vocab import NODE_LABEL_CAUSE, ROBOT_LABELS
 
@@ -61,7 +61,8 @@ def run(args) -> int:
         print(f"[{time.perf_counter() - t0:6.1f}s] {m}", file=sys.stderr)
 
     say(f"generating {b['count']} synthetic windows")
-    store = generate_store(out / "synthetic.h5", count=b["count"], seed=args.seed, progress=progress)
+    store = generate_store(GenerateConfig(out=out / "synthetic.h5", count=b["count"], seed=args.seed,
+                                          progress=progress)).path
     runs = []
     for cfg in b["configs"]:
         say(f"pretraining {cfg}")

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim.geometry import StateGeometry, Walls, row_sum, state_geometry
 from stars.vocab import ACTIONS
 
 AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
@@ -121,15 +122,6 @@ class BehaviourParams:
     """Standard deviation (m/s) of the pedestrians' correlated velocity noise."""
 
 
-def closest_on_segments(p: np.ndarray, walls: np.ndarray) -> np.ndarray:
-    """``p [N, 2]``, ``walls [W, 4]`` -> closest points ``[N, W, 2]``."""
-    a, b = walls[:, :2], walls[:, 2:]
-    ab = b - a
-    L2 = np.maximum((ab * ab).sum(-1), 1e-12)
-    t = np.clip(((p[:, None, :] - a) * ab).sum(-1) / L2, 0.0, 1.0)
-    return a + t[..., None] * ab
-
-
 def _norm(v: np.ndarray) -> np.ndarray:
     """Length of ``v [..., 2]`` along the last axis."""
     return np.hypot(v[..., 0], v[..., 1])
@@ -156,30 +148,56 @@ class CrowdBehaviour:
     """
 
     def __init__(self, spec, dt: float, params: BehaviourParams | None = None):
-        self.p = params or BehaviourParams()
+        p = self.p = params or BehaviourParams()
         self.dt = float(dt)
         self.modes = np.asarray(spec.modes, np.int64).copy()
-        self.n = self.modes.shape[0]
+        n = self.n = self.modes.shape[0]
         self.speed = np.asarray(spec.speed, float)
         self.max_speed = np.asarray(spec.max_speed, float)
         self.radius = np.asarray(spec.radius, float)
         self.walls = np.asarray(spec.walls, float).reshape(-1, 4)
         self.style = dict(spec.style)
-        self.triggered = np.zeros(self.n, bool)  # avoid: the robot entered the trigger region
-        self.acted = np.zeros(self.n)  # seconds the mode-specific controller was in charge
-        self.side = np.zeros(self.n)
-        self.crossing = np.zeros(self.n, bool)
-        self.lat_engage = np.zeros(self.n)  # avoid: the route crosses the robot's path  # avoid / overtake side (+1 left of the robot's heading)
-        self.lat0 = np.full(self.n, np.nan)  # lateral offset at the first step (overtake return line)
-        self.phase = np.zeros(self.n, np.int64)  # overtake: 0 passing, 1 cutting back, 2 done
-        self.was_behind = np.zeros(self.n, bool)
-        self.passed = np.zeros(self.n, bool)
-        self.yield_time = np.zeros(self.n)
-        self.yield_done = np.zeros(self.n, bool)
+        self.triggered = np.zeros(n, bool)  # avoid: the robot entered the trigger region
+        self.acted = np.zeros(n)  # seconds the mode-specific controller was in charge
+        self.side = np.zeros(n)  # avoid / overtake side (+1 left of the robot's heading)
+        self.crossing = np.zeros(n, bool)  # avoid: the route crosses the robot's path
+        self.lat_engage = np.zeros(n)  # avoid: lateral offset when the robot was noticed
+        self.lat0 = np.full(n, np.nan)  # lateral offset at the first step (overtake return line)
+        self._lat0_missing = True
+        self.phase = np.zeros(n, np.int64)  # overtake: 0 passing, 1 cutting back, 2 done
+        self.was_behind = np.zeros(n, bool)
+        self.passed = np.zeros(n, bool)
+        self.yield_time = np.zeros(n)
+        self.yield_done = np.zeros(n, bool)
         self.hesitate_left = 0.0
         self.t = 0.0  # seconds since the episode began
         self.robot_dir = None
-        self.jerk = np.zeros((self.n, 2))
+        self.jerk = np.zeros((n, 2))
+        # per-episode constants (modes, radii and speeds do not change within an episode)
+        m = self.modes
+        is_ped = np.arange(n) > 0
+        self._mode = {k: is_ped & (m == k) for k in (AVOID, FOLLOW, OVERTAKE, YIELD)}
+        self._has = {k: bool(v.any()) for k, v in self._mode.items()}
+        # not_consider ignores the robot; follow and overtake handle it with their own controllers
+        self._ignore = is_ped & ((m == NOT_CONSIDER) | (m == FOLLOW) | (m == OVERTAKE))
+        gain = np.where(m == AVOID, p.robot_repulsion_avoid, 1.0)
+        gain[0] = 1.0
+        self._gain = gain
+        self._ones = np.ones(n, bool)
+        self._walls = Walls(self.walls)
+        self._r_col, self._r_row = self.radius[:, None], self.radius[None, :]
+        pair_ok = ~np.eye(n, dtype=bool)
+        pair_ok[:, 0] &= ~self._ignore
+        self._pair_ok = pair_ok
+        self._pair_ok_t = np.ascontiguousarray(pair_ok.T)
+        self._a_dir = min(1.0, self.dt / p.robot_heading_tau)
+        self._tan_turn = np.tan(p.robot_max_turn)
+        self._jerk_gain = np.sqrt(1 - p.jerk_memory**2)
+        self._ped_jerk = self._jerk_gain * p.ped_noise
+        self._follow_gap = p.follow_gap + self.radius + self.radius[0]
+        self._over_ahead = p.overtake_ahead + self.radius + self.radius[0]
+        self._over_lane = p.overtake_lane + self.radius + self.radius[0]
+        self._avoid_behind = p.avoid_behind + self.radius + self.radius[0]
 
     @property
     def engaged(self) -> np.ndarray:
@@ -189,63 +207,122 @@ class CrowdBehaviour:
         return np.where(self.modes == OVERTAKE, self.passed, out) & (np.arange(self.n) > 0)
 
     # -- the base walker -------------------------------------------------------------------
-    def walker(self, pos, vel, target, active, ignore_robot: np.ndarray,
+    def geometry(self, pos: np.ndarray) -> StateGeometry:
+        """The pair and wall geometry of ``pos`` (:func:`sim.geometry.state_geometry`)."""
+        return state_geometry(pos, self._walls, self.p.agent_cutoff)
+
+    def walker(self, pos, vel, target, active, ignore_robot: np.ndarray | None = None,
                robot_gain: np.ndarray | None = None, final: np.ndarray | None = None,
-               wall_q: np.ndarray | None = None) -> np.ndarray:
+               geom: StateGeometry | None = None) -> np.ndarray:
         """Social-force velocity command ``[N, 2]`` toward ``target`` avoiding agents and walls.
 
-        ``ignore_robot [N]``: rows whose neighbour set excludes agent 0; ``robot_gain [N]``
-        scales the robot's repulsion per row; ``final [N]``: the target is the goal (slow down
-        on arrival), not a via point.
+        ``ignore_robot [N]``: rows whose neighbour set excludes agent 0 (default: the modes');
+        ``robot_gain [N]`` scales the robot's repulsion per row; ``final [N]``: the target is
+        the goal (slow down on arrival), not a via point; ``geom``: the state's geometry
+        (:meth:`geometry`), formed here if not given.
         """
+        if geom is None:
+            geom = self.geometry(pos)
+        return self._walker(pos, vel, target, active, ignore_robot, robot_gain, final, geom)[0]
+
+    def _walker(self, pos, vel, target, active, ignore_robot, robot_gain, final, geom):
+        """``(v, v0, f_wall)``: the command, its goal term and its wall term."""
         p = self.p
-        e, dist = _unit(target - pos)
+        tg = target - pos
+        dist = _norm(tg)
+        e = tg / np.maximum(dist, 1e-9)[:, None]
         slow = np.minimum(1.0, dist / p.arrive)
         if final is not None:
             slow = np.where(final, slow, 1.0)
         v0 = e * (self.speed * slow)[:, None]
-        d = pos[:, None, :] - pos[None, :, :]  # [i, j] = p_i - p_j
-        nd = _norm(d)
-        mask = active[:, None] & active[None, :] & (nd < p.agent_cutoff)
-        np.fill_diagonal(mask, False)
-        mask[:, 0] &= ~ignore_robot
-        n_ij = d / np.maximum(nd, 1e-9)[..., None]
-        gap = nd - self.radius[:, None] - self.radius[None, :]
+        sp = _norm(vel)
+        heading = np.where((sp > 0.2)[:, None], vel / np.maximum(sp, 1e-9)[:, None], e)
+        pairs = geom.pairs
+        if ignore_robot is None:
+            pair_ok_t, ignore_robot = self._pair_ok_t, self._ignore
+        else:
+            pair_ok_t = ~np.eye(self.n, dtype=bool)
+            pair_ok_t[0] &= ~ignore_robot
+        if pairs.dense:
+            f = self._social_dense(pairs, heading, active, pair_ok_t, robot_gain)
+        else:
+            f = self._social_sparse(pairs, heading, active, ignore_robot, robot_gain)
+        f_wall = None
+        if geom.wn is not None:
+            wn = geom.wn
+            wm = p.wall_strength * np.exp(-np.maximum(wn - self._r_row, 0.0) / p.wall_range) * (wn < 1.5)
+            inv = np.maximum(wn, 1e-9)
+            f_wall = np.empty((self.n, 2))
+            f_wall[:, 0] = (wm * geom.wx / inv).sum(0)  # wall rows in order
+            f_wall[:, 1] = (wm * geom.wy / inv).sum(0)
+            f += f_wall
+        return v0 + f, v0, f_wall
+
+    def _social_dense(self, pairs, heading, active, pair_ok_t, robot_gain):
+        """Agent repulsion over all pairs, laid out ``[j, i]`` (neighbour rows, agent columns)."""
+        p = self.p
+        nd = pairs.nd
+        mask = (nd < p.agent_cutoff) & pair_ok_t
+        if not active.all():
+            mask &= active[:, None] & active[None, :]
+        inv = np.maximum(nd, 1e-9)
+        n0, n1 = pairs.ox / inv, pairs.oy / inv
+        gap = nd - self._r_row - self._r_col
         mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
-        heading = e
-        moving = _norm(vel) > 0.2
-        heading = np.where(moving[:, None], _unit(vel)[0], e)
-        cos_phi = -(n_ij * heading[:, None, :]).sum(-1)
+        h0, h1 = heading[:, 0], heading[:, 1]
+        cos_phi = -(n0 * h0 + n1 * h1)
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         if robot_gain is not None:
-            mag[:, 0] *= robot_gain
+            mag[0] *= robot_gain
         mag = np.where(mask, mag * w, 0.0)
-        right = np.stack([heading[:, 1], -heading[:, 0]], -1)
-        f = (mag[..., None] * n_ij).sum(1)
-        f += p.pass_right * (mag * np.clip(cos_phi, 0, None)).sum(1)[:, None] * right
-        if len(self.walls):
-            q = closest_on_segments(pos, self.walls) if wall_q is None else wall_q
-            wd = pos[:, None, :] - q
-            wn = _norm(wd)
-            wgap = wn - self.radius[:, None]
-            wm = p.wall_strength * np.exp(-np.maximum(wgap, 0.0) / p.wall_range) * (wn < 1.5)
-            f += (wm[..., None] * wd / np.maximum(wn, 1e-9)[..., None]).sum(1)
-        return v0 + f
+        f = np.empty((self.n, 2))
+        f[:, 0] = (mag * n0).sum(0)  # neighbour rows in order
+        f[:, 1] = (mag * n1).sum(0)
+        # this sum runs along contiguous [i, j] rows: numpy's pairwise sum, as it always did
+        side = p.pass_right * np.ascontiguousarray((mag * np.maximum(cos_phi, 0)).T).sum(1)
+        f[:, 0] += side * h1
+        f[:, 1] += side * -h0
+        return f
+
+    def _social_sparse(self, pairs, heading, active, ignore_robot, robot_gain):
+        """The same forces over the close pairs only (``pairs`` sparse, sorted by ``(i, j)``)."""
+        p = self.p
+        i, j = pairs.i, pairs.j
+        keep = (pairs.nd < p.agent_cutoff) & active[i] & active[j] & ~((j == 0) & ignore_robot[i])
+        i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
+        inv = np.maximum(nd, 1e-9)
+        n0, n1 = d[:, 0] / inv, d[:, 1] / inv
+        gap = nd - self.radius[i] - self.radius[j]
+        mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
+        hi = heading[i]
+        cos_phi = -(n0 * hi[:, 0] + n1 * hi[:, 1])
+        w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
+        if robot_gain is not None:
+            mag = np.where(j == 0, mag * robot_gain[i], mag)
+        mag = mag * w
+        f = np.empty((self.n, 2))
+        f[:, 0] = row_sum(self.n, i, mag * n0)
+        f[:, 1] = row_sum(self.n, i, mag * n1)
+        side = p.pass_right * row_sum(self.n, i, mag * np.maximum(cos_phi, 0))
+        f[:, 0] += side * heading[:, 1]
+        f[:, 1] += side * -heading[:, 0]
+        return f
 
     # -- the policy --------------------------------------------------------------------------
     def act(self, pos, vel, heading, target, active, noise: np.ndarray, uniform: np.ndarray,
-            final: np.ndarray | None = None, wall_q: np.ndarray | None = None) -> np.ndarray:
+            final: np.ndarray | None = None, geom: StateGeometry | None = None) -> np.ndarray:
         """Desired velocities ``[N, 2]`` of every agent.
 
         Args:
             pos, vel: ``[N, 2]``; heading ``[N]``; target ``[N, 2]`` (current waypoint);
             active ``[N]`` bool; noise ``[N, 2]`` standard normal; uniform ``[N]`` in [0, 1);
-            final ``[N]`` bool: the target is the goal, not a via point; wall_q ``[N, W, 2]``
-            closest wall points, if the caller has them.
+            final ``[N]`` bool: the target is the goal, not a via point; geom: the state's
+            pair and wall geometry (:meth:`geometry`), if the caller has it.
+
+        Each mode's controller runs only when some pedestrian has that mode (the others'
+        commands and state are untouched by it either way).
         """
-        p, n = self.p, self.n
-        m = self.modes
-        is_ped = np.arange(n) > 0
+        p = self.p
         rp, rv = pos[0], vel[0]
         r_speed = float(np.linalg.norm(rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
@@ -254,7 +331,7 @@ class CrowdBehaviour:
         if self.robot_dir is None:
             self.robot_dir = now
         else:
-            a = min(1.0, self.dt / p.robot_heading_tau)
+            a = self._a_dir
             d = (1 - a) * self.robot_dir + a * now
             self.robot_dir = d / max(np.linalg.norm(d), 1e-9)
         rh = self.robot_dir
@@ -262,59 +339,89 @@ class CrowdBehaviour:
         rel = pos - rp
         along = rel @ rh
         lat = rel @ rn
-        dist = _norm(rel)
-        first = np.isnan(self.lat0)
-        self.lat0 = np.where(first, lat, self.lat0)
+        if geom is None:
+            geom = self.geometry(pos)
+        pairs = geom.pairs
+        dist = pairs.nd[:, 0] if pairs.dense else _norm(rel)
+        if self._lat0_missing:
+            self.lat0 = np.where(np.isnan(self.lat0), lat, self.lat0)
+            self._lat0_missing = bool(np.isnan(self.lat0).any())
         robot_on = bool(active[0])
 
-        ignore = is_ped & (m == NOT_CONSIDER)
-        ignore |= is_ped & ((m == FOLLOW) | (m == OVERTAKE))  # their own controllers handle the robot
-        gain = np.where(m == AVOID, p.robot_repulsion_avoid, 1.0)
-        gain[0] = 1.0
-        # the robot keeps its clearance: a stronger, longer-range repulsion in its own row
         if final is None:
-            final = np.ones(n, bool)
-        if wall_q is None and len(self.walls):
-            wall_q = closest_on_segments(pos, self.walls)
-        v = self.walker(pos, vel, target, active, ignore, gain, final, wall_q)
-        v[0] = self._robot(pos, vel, target, active, noise, uniform, bool(final[0]), wall_q)
+            final = self._ones
+        v, v0, f_wall = self._walker(pos, vel, target, active, None, self._gain, final, geom)
+        v[0] = self._robot(pos, vel, target, active, noise, uniform, bool(final[0]), f_wall,
+                           pairs.nd[0, 1:] if pairs.dense else None)
+        if robot_on:
+            if self._has[AVOID]:
+                v = self._avoid(v, pos, target, active, rp, rh, rn, along, lat, dist)
+            if self._has[YIELD]:
+                v = self._yield(v, active, along, dist)
+            if self._has[FOLLOW] or self._has[OVERTAKE]:
+                # the social terms from other pedestrians and walls (the walker minus its goal term)
+                v_social = v - v0
+                if self._has[FOLLOW]:
+                    v = self._follow(v, v_social, pos, active, rp, rv, rh, dist)
+                if self._has[OVERTAKE]:
+                    v = self._overtake(v, v_social, active, rh, rn, r_speed, along, lat)
 
-        # avoid: step out of the robot's look-ahead corridor
-        sel = is_ped & (m == AVOID) & active & robot_on
+        self.t += self.dt
+        # pedestrians' own small correlated noise
+        self.jerk[1:] = p.jerk_memory * self.jerk[1:] + self._ped_jerk * noise[1:]
+        v[1:] += self.jerk[1:]
+        v = _clip_norm(v, self.max_speed)
+        return np.where(active[:, None], v, 0.0)
+
+    def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
+        """avoid: step out of the robot's look-ahead corridor."""
+        p = self.p
+        sel = self._mode[AVOID] & active
         in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
         trig = sel & in_path & (dist < p.avoid_trigger) & (self.t >= p.reaction_time)
         new = trig & (self.side == 0)
-        self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
+        if new.any():
+            self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
         self.triggered |= trig
         act_av = sel & self.triggered & (along > -1.0)
         self.acted += act_av * self.dt
+        if not (new.any() or act_av.any()):
+            return v
         # a pedestrian whose route crosses the robot's path passes behind the robot; others
         # step sideways out of the path
         e_goal, _ = _unit(target - pos)
-        crossing = ((e_goal @ rn) * self.side < -p.avoid_cross_cos) & p.avoid_pass_behind
-        self.crossing = np.where(new, crossing, self.crossing)
-        self.lat_engage = np.where(new, lat, self.lat_engage)
+        if new.any():
+            crossing = ((e_goal @ rn) * self.side < -p.avoid_cross_cos) & p.avoid_pass_behind
+            self.crossing = np.where(new, crossing, self.crossing)
+            self.lat_engage = np.where(new, lat, self.lat_engage)
+        if not act_av.any():
+            return v
         # step at least avoid_min_step further out than where the robot was first noticed
         clear = np.maximum(p.avoid_clearance, self.side * self.lat_engage + p.avoid_min_step)
         push = p.avoid_gain * np.maximum(clear - self.side * lat, 0.0)
         push = np.minimum(push, p.avoid_max_lateral)
         v_side = v + (self.side * push)[:, None] * rn
-        # a crosser does not cut in front of the robot to get behind it: it steps off the path
-        # to its own side at its own speed, walks back along the path's edge and crosses behind
-        # the robot once it has passed (a speed drop would read as yielding)
-        lat_sp = np.minimum(np.maximum(push, p.avoid_cross_lateral * self.speed), self.speed)
-        back = np.sqrt(np.maximum(self.speed**2 - lat_sp**2, 0.0))
-        beside = np.abs(lat) > clear - 0.3  # on the path's edge already: head for behind the robot
-        aim = rp[None, :] - (p.avoid_behind + self.radius + self.radius[0])[:, None] * rh[None, :] \
-            + (self.side * clear)[:, None] * rn[None, :]
-        v_edge = (self.side * lat_sp)[:, None] * rn[None, :] - back[:, None] * rh[None, :]
-        v_aim = _unit(aim - pos)[0] * self.speed[:, None]
-        v_behind = np.where(beside[:, None], v_aim, v_edge) + (v - e_goal * self.speed[:, None])
         behind_on = act_av & self.crossing & (along > -0.3)
-        v = np.where(behind_on[:, None], v_behind, np.where((act_av & ~self.crossing)[:, None], v_side, v))
+        if behind_on.any():
+            # a crosser does not cut in front of the robot to get behind it: it steps off the
+            # path to its own side at its own speed, walks back along the path's edge and
+            # crosses behind the robot once it has passed (a speed drop would read as yielding)
+            lat_sp = np.minimum(np.maximum(push, p.avoid_cross_lateral * self.speed), self.speed)
+            back = np.sqrt(np.maximum(self.speed**2 - lat_sp**2, 0.0))
+            beside = np.abs(lat) > clear - 0.3  # on the path's edge already: head for behind the robot
+            aim = rp[None, :] - self._avoid_behind[:, None] * rh[None, :] + (self.side * clear)[:, None] * rn[None, :]
+            v_edge = (self.side * lat_sp)[:, None] * rn[None, :] - back[:, None] * rh[None, :]
+            v_aim = _unit(aim - pos)[0] * self.speed[:, None]
+            v_behind = np.where(beside[:, None], v_aim, v_edge) + (v - e_goal * self.speed[:, None])
+            return np.where(behind_on[:, None], v_behind, np.where((act_av & ~self.crossing)[:, None], v_side, v))
+        return np.where((act_av & ~self.crossing)[:, None], v_side, v)
 
-        # yield: slow to a near stop while the robot approaches and passes
-        sel = is_ped & (m == YIELD) & active & robot_on & ~self.yield_done
+    def _yield(self, v, active, along, dist):
+        """yield: slow to a near stop while the robot approaches and passes."""
+        p = self.p
+        sel = self._mode[YIELD] & active & ~self.yield_done
+        if not sel.any():
+            return v
         trig = sel & (dist < p.yield_trigger) & (along > -p.yield_release) & (self.t >= p.reaction_time)
         holding = sel & (self.yield_time > 0) & (along > -p.yield_release)
         on = trig | holding
@@ -323,53 +430,53 @@ class CrowdBehaviour:
         self.yield_done |= done
         on &= ~done
         self.acted += on * self.dt
-        v = np.where(on[:, None], v * p.yield_speed, v)
+        return np.where(on[:, None], v * p.yield_speed, v)
 
-        # follow: hold a point a gap behind the robot, at the robot's velocity
-        sel = is_ped & (m == FOLLOW) & active & robot_on
+    def _follow(self, v, v_social, pos, active, rp, rv, rh, dist):
+        """follow: hold a point a gap behind the robot, at the robot's velocity."""
+        p = self.p
+        sel = self._mode[FOLLOW] & active
         self.acted += (sel & (dist < p.follow_engage)) * self.dt
-        gap = p.follow_gap + self.radius + self.radius[0]
-        goal_pt = rp[None, :] - gap[:, None] * rh[None, :]
+        goal_pt = rp[None, :] - self._follow_gap[:, None] * rh[None, :]
         v_f = rv[None, :] + p.follow_gain * (goal_pt - pos)
-        # keep the social terms from other pedestrians and walls (the walker minus its goal term)
-        e, dg = _unit(target - pos)
-        v_social = v - e * (self.speed * np.where(final, np.minimum(1.0, dg / p.arrive), 1.0))[:, None]
-        v = np.where(sel[:, None], v_f + v_social, v)
+        return np.where(sel[:, None], v_f + v_social, v)
 
-        # overtake: passing lane beside the robot, faster, then back to the original line
-        sel = is_ped & (m == OVERTAKE) & active & robot_on
+    def _overtake(self, v, v_social, active, rh, rn, r_speed, along, lat):
+        """overtake: passing lane beside the robot, faster, then back to the original line."""
+        p = self.p
+        sel = self._mode[OVERTAKE] & active
         new = sel & (self.side == 0)
         self.side = np.where(new, np.where(self.lat0 > 0.05, 1.0, np.where(self.lat0 < -0.05, -1.0, 1.0)), self.side)
         self.was_behind |= sel & (along < -0.5)
         self.passed |= sel & self.was_behind & (along > 0.5)
-        ahead = p.overtake_ahead + self.radius + self.radius[0]
+        ahead = self._over_ahead
         self.phase = np.where(sel & (self.phase == 0) & (along > ahead), 1, self.phase)
         self.phase = np.where(sel & (self.phase == 1) & (along > ahead + p.overtake_done), 2, self.phase)
-        lane = self.side * (p.overtake_lane + self.radius + self.radius[0])
+        lane = self.side * self._over_lane
         lat_target = np.where(self.phase == 0, lane, self.lat0)
         fwd = np.maximum(self.speed, r_speed + p.overtake_margin)
         lat_v = np.clip(p.overtake_lateral_gain * (lat_target - lat), -p.overtake_max_lateral, p.overtake_max_lateral)
         v_o = fwd[:, None] * rh[None, :] + lat_v[:, None] * rn[None, :] + v_social
-        v = np.where((sel & (self.phase < 2))[:, None], v_o, v)
-
-        self.t += self.dt
-        # pedestrians' own small correlated noise
-        self.jerk[1:] = p.jerk_memory * self.jerk[1:] + np.sqrt(1 - p.jerk_memory**2) * p.ped_noise * noise[1:]
-        v[1:] += self.jerk[1:]
-        v = _clip_norm(v, self.max_speed)
-        return np.where(active[:, None], v, 0.0)
+        return np.where((sel & (self.phase < 2))[:, None], v_o, v)
 
     def _robot(self, pos, vel, target, active, noise, uniform, final: bool = True,
-               wall_q: np.ndarray | None = None) -> np.ndarray:
-        """The robot's goal-seeking command with clearance, hesitation and jerkiness."""
+               f_wall: np.ndarray | None = None, nd_now: np.ndarray | None = None) -> np.ndarray:
+        """The robot's goal-seeking command with clearance, hesitation and jerkiness.
+
+        ``f_wall``: the walker's wall term ``[N, 2]`` (``None`` without walls); ``nd_now``: the
+        robot's current distances to the pedestrians, if the caller has them.
+        """
         p, s = self.p, self.style
         e, dg = _unit(target[0] - pos[0])
         v = e * self.speed[0] * (min(1.0, dg / p.arrive) if final else 1.0)
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
+        ahead = pos + vel * p.robot_horizon
         d_now = pos[0] - pos[1:]
-        d_pred = (pos[0] + vel[0] * p.robot_horizon) - (pos[1:] + vel[1:] * p.robot_horizon)
-        d = np.where((_norm(d_pred) < _norm(d_now))[:, None], d_pred, d_now)
+        d_pred = ahead[0] - ahead[1:]
+        if nd_now is None:
+            nd_now = _norm(d_now)
+        d = np.where((_norm(d_pred) < nd_now)[:, None], d_pred, d_now)
         nd = _norm(d)
         gap = nd - self.radius[1:] - self.radius[0] - s.get("clearance", 0.5)
         n_ij = d / np.maximum(nd, 1e-9)[:, None]
@@ -378,22 +485,19 @@ class CrowdBehaviour:
         mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[1:] * (nd < 4.0)
         v = v + (mag[:, None] * n_ij).sum(0)
         right = np.array([e[1], -e[0]])
-        v = v + p.pass_right * float((mag * np.clip(cos_phi, 0, None)).sum()) * right
-        if len(self.walls):
-            q = closest_on_segments(pos[:1], self.walls)[0] if wall_q is None else wall_q[0]
-            wd = pos[0] - q
-            wn = _norm(wd)
-            wm = p.wall_strength * np.exp(-np.maximum(wn - self.radius[0], 0.0) / p.wall_range) * (wn < 1.5)
-            v = v + (wm[:, None] * wd / np.maximum(wn, 1e-9)[:, None]).sum(0)
+        v = v + p.pass_right * float((mag * np.maximum(cos_phi, 0)).sum()) * right
+        if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
+            v = v + f_wall[0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
         # more than robot_max_turn off the goal bearing (a planner's heading limit)
+        left = np.array([-e[1], e[0]])
         fwd = float(v @ e)
-        side = float(v @ np.array([-e[1], e[0]]))
-        lim = np.tan(p.robot_max_turn) * max(fwd, 0.0)
-        side = float(np.clip(side, -lim, lim))
-        v = max(fwd, 0.0) * e + side * np.array([-e[1], e[0]])
+        side = float(v @ left)
+        lim = self._tan_turn * max(fwd, 0.0)
+        side = min(max(side, -lim), lim)
+        v = max(fwd, 0.0) * e + side * left
         jerk = s.get("jerkiness", 0.0)
-        self.jerk[0] = p.jerk_memory * self.jerk[0] + np.sqrt(1 - p.jerk_memory**2) * jerk * self.speed[0] * noise[0]
+        self.jerk[0] = p.jerk_memory * self.jerk[0] + self._jerk_gain * jerk * self.speed[0] * noise[0]
         v = v + self.jerk[0]
         if self.hesitate_left > 0:
             self.hesitate_left -= self.dt

@@ -37,7 +37,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from scenarios.catalogue import PHYSICS_RATE, EpisodeSpec, Family
-from sim.behaviours import BehaviourParams, CrowdBehaviour, _norm, closest_on_segments
+from sim.behaviours import BehaviourParams, CrowdBehaviour, _norm
+from sim.geometry import StateGeometry, k_nearest
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
@@ -128,6 +129,7 @@ class CrowdEnv(ParallelEnv):
         n = len(self.possible_agents)
         self.obs_dim = 6 + 6 * self.k + 3 * self.m
         lo, hi = self._obs_bounds()
+        self._obs_lo, self._obs_hi = lo.astype(np.float64), hi.astype(np.float64)
         obs_space = spaces.Box(lo, hi, dtype=np.float32)
         act_space = spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(2,), dtype=np.float32)
         # one object per agent, created once: the same object on every call
@@ -173,6 +175,7 @@ class CrowdEnv(ParallelEnv):
         self.radius = np.asarray(spec.radius, float)
         self.max_speed = np.asarray(spec.max_speed, float)
         self.max_accel = np.asarray(spec.max_accel, float)
+        self._dv_max = self.max_accel * PHYSICS_DT
         self.delay = np.asarray(spec.delay, float)
         self.waypoints = np.asarray(spec.waypoints, float)
         self.wp_index = np.zeros(n, np.int64)
@@ -181,6 +184,8 @@ class CrowdEnv(ParallelEnv):
         self.steps = 0
         self.active = self.delay <= 0.0
         self.gone = np.zeros(len(self.delay), bool)  # pedestrians that reached their goal and left
+        self._all_active = bool(self.active.all())
+        self._pending = int((~self.active).sum())  # delayed agents yet to appear
         self.pos = np.asarray(spec.pos, float).copy()
         first = self.waypoints[:, 0] - self.pos
         self.heading = np.arctan2(first[:, 1], first[:, 0])
@@ -188,11 +193,23 @@ class CrowdEnv(ParallelEnv):
         e = first / np.maximum(np.linalg.norm(first, axis=1, keepdims=True), 1e-9)
         self.vel = np.where(self.active[:, None], e * np.asarray(spec.speed)[:, None], 0.0)
         self.goal_reached = False
-        self._q_step = -1
+        self._rows = np.arange(n)
+        self._not_self = ~np.eye(n, dtype=bool)
+        self._last_wp = self.waypoints.shape[1] - 1
+        wp0 = self.waypoints[0]
+        # remaining route length of the robot from each via point on (fixed per episode)
+        self._legs = [float(_norm(np.diff(wp0[j:], axis=0)).sum()) if j < len(wp0) - 1 else 0.0
+                      for j in range(len(wp0))]
+        self._geom_step = -1
         self._build_space()
+        self._target = self.waypoints[self._rows, self.wp_index]
         self._advance_waypoints()
         self.path_left = self._path_left()
         self.agents = list(self.possible_agents)
+        obs_const = np.zeros((n, self.obs_dim))
+        obs_const[:, 4] = np.asarray(spec.speed)
+        obs_const[:, 5] = self.radius
+        self._obs_const = obs_const
         self._log_render()
         return self._observations(), {a: {} for a in self.agents}
 
@@ -221,25 +238,28 @@ class CrowdEnv(ParallelEnv):
             seg.elasticity = 0.0
             seg.friction = 0.0
             self.space.add(seg)
-        self._fields = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
+        self._get_fields = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
+        self._set_fields = pymunk.batch.BodyFields.VELOCITY
         self._get_buf = pymunk.batch.Buffer()
         # native body order: our dynamic bodies in insertion order, then (with walls) the static
         # body; checked once here so a pymunk change cannot silently scramble agents
-        pymunk.batch.get_space_bodies(self.space, self._fields, self._get_buf)
-        pv = np.frombuffer(self._get_buf.float_buf(), np.float64).reshape(-1, 4).copy()
+        pymunk.batch.get_space_bodies(self.space, self._get_fields, self._get_buf)
+        pv = np.frombuffer(self._get_buf.float_buf(), np.float64).reshape(-1, 4)
         n = self.pos.shape[0]
         if pv.shape[0] < n or not np.array_equal(pv[:n, :2], self.pos):
             raise RuntimeError("pymunk.batch body order differs from insertion order")
-        self._pv = pv
+        # only velocities are written: a body's position is the physics' own (inactive bodies
+        # have no contacts and zero velocity, so they stay where they are)
+        self._vel_buf = np.ascontiguousarray(pv[:, 2:])
         self._set_buf = pymunk.batch.Buffer()
-        self._set_buf.set_float_buf(self._pv)
+        self._set_buf.set_float_buf(self._vel_buf)
 
     def _advance_waypoints(self):
-        last = self.waypoints.shape[1] - 1
-        rows = np.arange(len(self.pos))
+        last = self._last_wp
+        changed = False
         for _ in range(last):  # at most V - 1 advances per step; V is tiny
-            wp = self.waypoints[rows, self.wp_index]
-            nxt = self.waypoints[rows, np.minimum(self.wp_index + 1, last)]
+            wp = self._target
+            nxt = self.waypoints[self._rows, np.minimum(self.wp_index + 1, last)]
             # a via point counts as passed once the agent is near it and past it along the next
             # leg (so an agent pushed back through a door aims at the door again, not the wall)
             past = ((self.pos - wp) * (nxt - wp)).sum(1) > 0
@@ -248,70 +268,123 @@ class CrowdEnv(ParallelEnv):
             if not reach.any():
                 break
             self.wp_index = self.wp_index + reach
+            self._target = self.waypoints[self._rows, self.wp_index]
+            changed = True
+        if changed or self.steps == 0:
+            self._final = self.wp_index == last
 
-    def _walls_q(self) -> np.ndarray | None:
-        """``[N, W, 2]`` closest wall points of the current positions (computed once per step)."""
-        if not len(self.walls):
-            return None
-        if self._q_step != self.steps:
-            self._q = closest_on_segments(self.pos, self.walls)
-            self._q_step = self.steps
-        return self._q
+    def _geometry(self) -> StateGeometry:
+        """Pair and wall geometry of the current state, formed once per step and shared by the
+        behaviours, the reward and the observations."""
+        if self._geom_step != self.steps:
+            self._geom = self.behaviour.geometry(self.pos)
+            self._geom_step = self.steps
+        return self._geom
 
     def target(self) -> np.ndarray:
         """``[N, 2]`` each agent's current waypoint."""
-        return self.waypoints[np.arange(len(self.pos)), self.wp_index]
+        return self._target.copy()
 
     def _path_left(self) -> float:
-        wp = self.waypoints[0]
         j = int(self.wp_index[0])
-        legs = _norm(np.diff(wp[j:], axis=0)).sum() if j < len(wp) - 1 else 0.0
-        return float(np.linalg.norm(wp[j] - self.pos[0]) + legs)
+        return float(np.linalg.norm(self.waypoints[0, j] - self.pos[0]) + self._legs[j])
 
     def builtin_actions(self) -> np.ndarray:
         """``[N, 2]`` the built-in policies' desired velocities for the current state."""
         noise = self._noise_rng.standard_normal((len(self.pos), 2))
         uniform = self._noise_rng.random(len(self.pos))
-        final = self.wp_index == self.waypoints.shape[1] - 1
-        return self.behaviour.act(self.pos, self.vel, self.heading, self.target(), self.active,
-                                  noise, uniform, final, self._walls_q())
+        self.behaviour.t = self.t
+        return self.behaviour.act(self.pos, self.vel, self.heading, self._target, self.active,
+                                  noise, uniform, self._final, self._geometry())
 
     def step(self, actions: dict):
+        """PettingZoo step: ``actions[agent]`` is a desired velocity (m/s, world frame).
+
+        An agent missing from ``actions`` (or given ``None``) takes its built-in behaviour's
+        action for this step (the behaviours are consulted only on such steps).
+        """
         n = len(self.possible_agents)
         v_des = np.zeros((n, 2))
+        missing = []
         for i, a in enumerate(self.possible_agents):
-            if a in actions and actions[a] is not None:
-                v_des[i] = np.asarray(actions[a], dtype=float).reshape(2)
+            act = actions.get(a)
+            if act is None:
+                missing.append(i)
+            else:
+                v_des[i] = np.asarray(act, dtype=float).reshape(2)
+        if missing and self.agents:
+            v_des[missing] = self.builtin_actions()[missing]
         return self.step_array(v_des)
 
     def step_array(self, v_des: np.ndarray):
         """Step with all desired velocities at once (``[N, 2]``); returns the PettingZoo 5-tuple."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        v_des = np.clip(np.nan_to_num(np.asarray(v_des, float)), -ACTION_BOUND, ACTION_BOUND)
+        r_robot, contact = self._advance(v_des)
+        obs = self._observations()
+        rewards = dict.fromkeys(self.agents, 0.0)
+        rewards["robot"] = r_robot
+        trunc = self.steps >= self.max_cycles
+        terminations = dict.fromkeys(self.agents, False)
+        truncations = dict.fromkeys(self.agents, trunc)
+        infos = {a: {} for a in self.agents}
+        infos["robot"] = {"contact": contact, "goal_reached": bool(self.goal_reached)}
+        self._log_render()
+        if trunc:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def advance(self, v_des: np.ndarray) -> tuple[float, bool]:
+        """:meth:`step_array` without observations or dicts (rollouts that need neither).
+
+        Returns the robot's reward and whether it was in contact.
+        """
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        out = self._advance(v_des)
+        self._log_render()
+        if self.steps >= self.max_cycles:
+            self.agents = []
+        return out
+
+    def _advance(self, v_des: np.ndarray) -> tuple[float, bool]:
+        """Physics and bookkeeping of one step; returns the robot's reward and contact flag."""
+        v_des = np.clip(np.asarray(v_des, float), -ACTION_BOUND, ACTION_BOUND)
+        bad = np.isnan(v_des)
+        if bad.any():
+            v_des[bad] = 0.0
         n = len(self.possible_agents)
         speed = _norm(v_des)
         v_des *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-9))[:, None]
-        # appear delayed agents (their bodies collide from now on)
-        appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
-        for i in np.flatnonzero(appear):
-            self.shapes[i].filter = pymunk.ShapeFilter()
-        self.active |= appear
-        v_des = np.where(self.active[:, None], v_des, 0.0)
-        dv_max = self.max_accel * PHYSICS_DT
+        if self._pending:
+            # appear delayed agents (their bodies collide from now on)
+            appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
+            for i in np.flatnonzero(appear):
+                self.shapes[i].filter = pymunk.ShapeFilter()
+            self.active |= appear
+            self._pending -= int(appear.sum())
+            self._all_active = bool(self.active.all())
+        if not self._all_active:
+            v_des = np.where(self.active[:, None], v_des, 0.0)
+        dv_max = self._dv_max
+        space, buf, vb = self.space, self._get_buf, self._vel_buf
+        get, fields = pymunk.batch.get_space_bodies, self._get_fields
         for _ in range(self.substeps):
             dv = v_des - self.vel
             dvn = _norm(dv)
             dv *= np.minimum(1.0, dv_max / np.maximum(dvn, 1e-12))[:, None]
-            self._pv[:n, :2] = self.pos
-            self._pv[:n, 2:] = self.vel + dv
-            pymunk.batch.set_space_bodies(self.space, self._fields, self._set_buf)
-            self.space.step(PHYSICS_DT)
-            self._get_buf.clear()
-            pymunk.batch.get_space_bodies(self.space, self._fields, self._get_buf)
-            pv = np.frombuffer(self._get_buf.float_buf(), np.float64).reshape(-1, 4)[:n]
-            self.pos = np.where(self.active[:, None], pv[:, :2], self.pos)
-            self.vel = np.where(self.active[:, None], pv[:, 2:], 0.0)
+            vb[:n] = self.vel + dv
+            pymunk.batch.set_space_bodies(space, self._set_fields, self._set_buf)
+            space.step(PHYSICS_DT)
+            buf.clear()
+            get(space, fields, buf)
+            pv = np.frombuffer(buf.float_buf(), np.float64).reshape(-1, 4)[:n]
+            if self._all_active:
+                self.pos = pv[:, :2].copy()
+                self.vel = pv[:, 2:].copy()
+            else:
+                self.pos = np.where(self.active[:, None], pv[:, :2], self.pos)
+                self.vel = np.where(self.active[:, None], pv[:, 2:], 0.0)
         self.t += self.dt
         self.steps += 1
         sp = _norm(self.vel)
@@ -320,92 +393,102 @@ class CrowdEnv(ParallelEnv):
         moving = sp > HEADING_MIN_SPEED
         want = np.where(moving, np.arctan2(self.vel[:, 1], self.vel[:, 0]), self.heading)
         turn = (want - self.heading + np.pi) % (2 * np.pi) - np.pi
-        turn[0] = np.clip(turn[0], -ROBOT_YAW_RATE * self.dt, ROBOT_YAW_RATE * self.dt)
+        lim = ROBOT_YAW_RATE * self.dt
+        turn[0] = min(max(float(turn[0]), -lim), lim)
         self.heading = (self.heading + turn + np.pi) % (2 * np.pi) - np.pi
         self._advance_waypoints()
-        # a pedestrian that reaches its goal leaves the scene (people do not stand at their
-        # destination waiting, which would read as yielding to whoever walks by)
-        last = self.waypoints.shape[1] - 1
-        at_goal = (self.wp_index == last) & (_norm(self.waypoints[:, -1] - self.pos) < GOAL_LEAVE)
-        leave = at_goal & self.active & (np.arange(n) > 0) & self.leave_at_goal
-        for i in np.flatnonzero(leave):
-            self.shapes[i].filter = pymunk.ShapeFilter(categories=0, mask=0)
-        self.gone |= leave
-        self.active &= ~leave
-        self.vel[leave] = 0.0
+        if self.leave_at_goal:
+            # a pedestrian that reaches its goal leaves the scene (people do not stand at their
+            # destination waiting, which would read as yielding to whoever walks by)
+            at_goal = (self.wp_index == self._last_wp) & (_norm(self.waypoints[:, -1] - self.pos) < GOAL_LEAVE)
+            leave = at_goal & self.active
+            leave[0] = False
+            if leave.any():
+                for i in np.flatnonzero(leave):
+                    self.shapes[i].filter = pymunk.ShapeFilter(categories=0, mask=0)
+                self.gone |= leave
+                self.active &= ~leave
+                self.vel[leave] = 0.0
+                self._all_active = False
 
         # robot reward
+        geom = self._geometry()
+        pairs = geom.pairs
         left = self._path_left()
         progress = self.path_left - left
         self.path_left = left
-        gap = _norm(self.pos[1:] - self.pos[0]) - self.radius[1:] - self.radius[0]
-        gap = np.where(self.active[1:], gap, np.inf)
+        nd = pairs.nd[1:, 0] if pairs.dense else _norm(self.pos[1:] - self.pos[0])
+        gap = nd - self.radius[1:] - self.radius[0]
+        if not self._all_active:
+            gap = np.where(self.active[1:], gap, np.inf)
         wall_gap = np.inf
-        if len(self.walls):
-            q = self._walls_q()[0]
-            wall_gap = float((_norm(q - self.pos[0]) - self.radius[0]).min())
+        if geom.wn is not None:
+            wall_gap = float((geom.wn[:, 0] - self.radius[0]).min())
         contact = bool((gap < CONTACT_GAP).any() or wall_gap < CONTACT_GAP)
         intrusion = float(np.clip(1.0 - gap / PERSONAL_SPACE, 0.0, 1.0).sum())
         reached = (not self.goal_reached) and left < 0.3
         self.goal_reached |= reached
-        r_robot = progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached
-
-        obs = self._observations()
-        rewards = {a: 0.0 for a in self.agents}
-        rewards["robot"] = float(r_robot)
-        trunc = self.steps >= self.max_cycles
-        terminations = {a: False for a in self.agents}
-        truncations = {a: trunc for a in self.agents}
-        infos = {a: {} for a in self.agents}
-        infos["robot"] = {"contact": contact, "goal_reached": bool(self.goal_reached)}
-        self._log_render()
-        if trunc:
-            self.agents = []
-        return obs, rewards, terminations, truncations, infos
+        return float(progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached), contact
 
     # -- observations and state --------------------------------------------------------------
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self.observe_all()
-        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+        if len(self.agents) == len(self.possible_agents):
+            return dict(zip(self.possible_agents, obs, strict=True))
+        live = set(self.agents)
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in live}
 
     def observe_all(self) -> np.ndarray:
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
         n, k, m = len(self.pos), self.k, self.m
+        pos, vel = self.pos, self.vel
         c, s = np.cos(self.heading), np.sin(self.heading)
-        out = np.zeros((n, self.obs_dim), np.float64)
-        out[:, 0:2] = _rotate(self.target() - self.pos, c, s)
-        out[:, 2:4] = _rotate(self.vel, c, s)
-        out[:, 4] = np.asarray(self.spec_now.speed)
-        out[:, 5] = self.radius
-        rel = self.pos[None, :, :] - self.pos[:, None, :]  # [i, j] = p_j - p_i
-        dvel = self.vel[None, :, :] - self.vel[:, None, :]
-        d = _norm(rel)
-        ok = self.active[None, :] & (d < OBS_RANGE)
-        np.fill_diagonal(ok, False)
-        key = np.where(ok, d, np.inf)
+        out = self._obs_const.copy()
+        g = self._target - pos
+        out[:, 0] = c * g[:, 0] + s * g[:, 1]
+        out[:, 1] = c * g[:, 1] - s * g[:, 0]
+        out[:, 2] = c * vel[:, 0] + s * vel[:, 1]
+        out[:, 3] = c * vel[:, 1] - s * vel[:, 0]
+        geom = self._geometry()
+        pairs = geom.pairs
         kk = min(k, n - 1)
         if kk > 0:
-            idx = np.argsort(key, axis=1, kind="stable")[:, :kk]
-            rows = np.arange(n)[:, None]
-            present = ok[rows, idx]
-            r = _rotate(rel[rows, idx], c[:, None], s[:, None])
-            dv = _rotate(dvel[rows, idx], c[:, None], s[:, None])
-            block = np.concatenate([r, dv, (idx == 0)[..., None], np.ones_like(r[..., :1])], -1)
-            block = np.where(present[..., None], block, 0.0)
+            if pairs.dense:
+                ok = (pairs.nd < OBS_RANGE) & self._not_self
+                if not self._all_active:
+                    ok &= self.active[None, :]
+                idx = np.argsort(np.where(ok, pairs.nd, np.inf), axis=1, kind="stable")[:, :kk]
+                present = ok[self._rows[:, None], idx]
+            else:
+                idx, present = k_nearest(pos, self.active, kk, OBS_RANGE)
+            rel = pos[idx] - pos[:, None, :]
+            dvel = vel[idx] - vel[:, None, :]
+            cc, ss = c[:, None], s[:, None]
+            block = np.empty((n, kk, 6))
+            block[..., 0] = cc * rel[..., 0] + ss * rel[..., 1]
+            block[..., 1] = cc * rel[..., 1] - ss * rel[..., 0]
+            block[..., 2] = cc * dvel[..., 0] + ss * dvel[..., 1]
+            block[..., 3] = cc * dvel[..., 1] - ss * dvel[..., 0]
+            block[..., 4] = idx == 0
+            block[..., 5] = 1.0
+            block *= present[..., None]
             out[:, 6:6 + 6 * kk] = block.reshape(n, -1)
-        if len(self.walls) and m > 0:
-            q = self._walls_q() - self.pos[:, None, :]
-            wd = _norm(q)
+        if geom.wn is not None and m > 0:
             mm = min(m, len(self.walls))
-            widx = np.argsort(wd, axis=1, kind="stable")[:, :mm]
-            rows = np.arange(n)[:, None]
-            near = wd[rows, widx] < OBS_RANGE
-            wq = _rotate(q[rows, widx], c[:, None], s[:, None])
-            wb = np.where(near[..., None], np.concatenate([wq, np.ones_like(wq[..., :1])], -1), 0.0)
+            widx = np.argsort(geom.wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
+            cols = self._rows[None, :]
+            near = (geom.wn[widx, cols] < OBS_RANGE).T
+            qx, qy = -geom.wx[widx, cols].T, -geom.wy[widx, cols].T  # closest point minus agent
+            cc, ss = c[:, None], s[:, None]
+            wb = np.empty((n, mm, 3))
+            wb[..., 0] = cc * qx + ss * qy
+            wb[..., 1] = cc * qy - ss * qx
+            wb[..., 2] = 1.0
+            wb *= near[..., None]
             off = 6 + 6 * k
             out[:, off:off + 3 * mm] = wb.reshape(n, -1)
-        lo, hi = self._obs_spaces["robot"].low, self._obs_spaces["robot"].high
-        return np.clip(out, lo, hi).astype(np.float32)
+        np.clip(out, self._obs_lo, self._obs_hi, out=out)
+        return out.astype(np.float32)
 
     def state(self) -> np.ndarray:
         goal = self.waypoints[:, -1] if self.spec_now is not None else np.zeros((len(self.possible_agents), 2))

@@ -24,6 +24,7 @@ weights the focus draw.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,12 +44,67 @@ from stars.vocab import (
 
 DEFAULT_RATE = 5.0
 DEFAULT_WINDOW = 8.0
+DEFAULT_COUNT = 1000
+MAX_WINDOW = 600.0
+"""Longest window (s), the scenario files' own cap (``window.length``)."""
 NOT_CONSIDER = ACTIONS.index("not_consider")
 
 
 @dataclass(frozen=True)
 class GenerateConfig:
-    """Settings of one generation run (everything a window's bytes depend on, with the seed)."""
+    """One ``stars generate`` run (the CLI's options; :func:`generate_store` takes it)."""
+
+    out: str | Path
+    """Output store (HDF5 file; a folder is refused)."""
+    scenarios: str | tuple[str, ...] | None = None
+    """Family names, comma-separated or a sequence; ``None``: the whole catalogue."""
+    scenario_paths: str | Path | tuple[str | Path, ...] | None = None
+    """Folders or files of ``*.toml`` families instead of the built-in catalogue."""
+    count: int | None = None
+    """Windows of the whole run (default 1000); an ``index_range`` must lie within it."""
+    seed: int = 0
+    """Base seed (>= 0): window ``i`` draws from ``SeedSequence([seed, i])``."""
+    rate: float | None = None
+    """Recording rate in Hz (``None``: the families' own, 5 Hz built in)."""
+    window: float | None = None
+    """Window length in seconds, at most 600 (``None``: the families' own, 8 s built in)."""
+    workers: int = 1
+    """Worker processes; capped at the CPU count and at the number of windows."""
+    label_mix: str | dict | tuple | None = "balanced"
+    """``"balanced"``, ``"natural"``, ``"avoid=2,follow=1,..."`` or a ``{mode: weight}`` dict."""
+    agree_only: bool = False
+    """Drop windows where some pedestrian's observed label differs from its cause."""
+    index_range: str | tuple[int, int] | None = None
+    """Only windows ``A..B-1`` (``"A:B"`` or a pair): a shard for ``stars merge``."""
+    robot_label_noise: float = 0.0
+    """Probability of flipping each robot label."""
+    split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    """Train, val and test shares (split by group, with the store's rule and ``seed``)."""
+    progress: bool = True
+    """Show a progress bar."""
+    summary_file: bool = True
+    """Also write ``<out>.summary.json``."""
+
+
+@dataclass
+class GenerateResult:
+    """What :func:`generate_store` wrote."""
+
+    path: Path
+    """The store."""
+    summary: Summary
+    """Label counts and cause/observed agreement of the kept windows."""
+    summary_path: Path | None
+    """``<out>.summary.json``, if written."""
+    index_range: tuple[int, int]
+    """The windows ``A..B-1`` that were generated."""
+    workers: int
+    """Worker processes actually used."""
+
+
+@dataclass(frozen=True)
+class WindowSettings:
+    """The resolved settings of a run: everything a window's bytes depend on, with the seed."""
 
     scenarios: tuple[str, ...]
     """Family names, in catalogue order."""
@@ -161,7 +217,7 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
                     graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=0.0, meta=meta)
 
 
-def dataset_info(cfg: GenerateConfig):
+def dataset_info(cfg: WindowSettings):
     from sim.rollout import ROBOT_ATTR_DIM
     from stars.record import DatasetInfo
 
@@ -182,7 +238,7 @@ def dataset_info(cfg: GenerateConfig):
 class _Worker:
     """Makes window ``i`` (picklable; each process loads the catalogue once)."""
 
-    def __init__(self, cfg: GenerateConfig):
+    def __init__(self, cfg: WindowSettings):
         self.cfg = cfg
         self._families = None
         self._focus_weights = None
@@ -291,12 +347,30 @@ def parse_index_range(text: str | None, count: int) -> tuple[int, int]:
     return a, b
 
 
-def generate_store(out, scenarios=None, count: int = 1000, seed: int = 0, rate: float | None = None,
-                   window: float | None = None, workers: int = 1, label_mix=None,
-                   agree_only: bool = False, index_range=None, progress: bool = True,
-                   scenario_paths=None, robot_label_noise: float = 0.0,
-                   split_fractions=(0.8, 0.1, 0.1), summary_file: bool = True) -> Path:
-    """Generate windows ``index_range`` (default ``0:count``) into the store ``out``; returns its path.
+def _whole(name: str, v, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+        raise UserError(f"--{name}: expected a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def plan_workers(asked: int, windows: int) -> int:
+    """Worker processes for ``windows`` windows: at most the CPUs (with a warning) and the windows."""
+    cpus = usable_cpus()
+    if asked > cpus:
+        print(f"warning: --workers {asked}: this machine has {cpus} CPUs; using {cpus}", file=sys.stderr)
+    return max(1, min(asked, cpus, windows))
+
+
+def generate_store(cfg: GenerateConfig) -> GenerateResult:
+    """Generate windows ``cfg.index_range`` (default ``0:count``) into the store ``cfg.out``.
 
     ``rate``/``window`` default to the selected families' own settings (5 Hz, 8 s for the
     built-in catalogue). Splits are by group (scenario instance) with the store's exact rule
@@ -304,14 +378,18 @@ def generate_store(out, scenarios=None, count: int = 1000, seed: int = 0, rate: 
     """
     from stars.store import write_store
 
-    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
-        raise UserError(f"--count: expected a whole number >= 1, got {count!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
-        raise UserError(f"--workers: expected a whole number >= 1, got {workers!r}")
-    if not 0.0 <= robot_label_noise <= 1.0:
-        raise UserError(f"--robot-label-noise: expected a probability in [0, 1], got {robot_label_noise}")
-    cat = load_catalogue(scenario_paths)
-    fams = select(cat, scenarios)
+    count = None if cfg.count is None else _whole("count", cfg.count, 1)
+    seed = _whole("seed", cfg.seed, 0)
+    workers = _whole("workers", cfg.workers, 1)
+    noise = cfg.robot_label_noise
+    if not 0.0 <= noise <= 1.0:
+        raise UserError(f"--robot-label-noise: expected a probability in [0, 1], got {noise}")
+    paths = cfg.scenario_paths
+    if isinstance(paths, str | Path):
+        paths = (paths,)
+    cat = load_catalogue(None if paths is None else list(paths))
+    fams = select(cat, cfg.scenarios if isinstance(cfg.scenarios, str | None) else list(cfg.scenarios))
+    rate, window = cfg.rate, cfg.window
     if rate is None:
         rates = {f.rate for f in fams}
         if len(rates) > 1:
@@ -322,24 +400,30 @@ def generate_store(out, scenarios=None, count: int = 1000, seed: int = 0, rate: 
         if len(wins) > 1:
             raise UserError(f"--window: the selected families differ ({sorted(wins)} s); give --window")
         window = wins.pop()
+    if isinstance(window, int | float) and window > MAX_WINDOW:
+        raise UserError(f"--window: at most {MAX_WINDOW:g} s (the scenario files' cap), got {window}")
     control_setup(rate, window)
-    mix = parse_label_mix(label_mix) if not isinstance(label_mix, tuple) else label_mix
+    mix = parse_label_mix(cfg.label_mix) if not isinstance(cfg.label_mix, tuple) else cfg.label_mix
     if mix is not None:
         table = focus_table(fams)
         if not any(w > 0 and table[m] for m, w in mix):
             raise UserError("--label-mix: none of the selected families can express the requested intents")
-    a, b = index_range if isinstance(index_range, tuple) else parse_index_range(index_range, count)
-    cfg = GenerateConfig(scenarios=tuple(f.name for f in fams),
-                         scenario_paths=None if scenario_paths is None else tuple(
-                             str(p) for p in ([scenario_paths] if isinstance(scenario_paths, str | Path) else scenario_paths)),
-                         seed=int(seed), rate=float(rate), window=float(window), label_mix=mix,
-                         agree_only=bool(agree_only), robot_label_noise=float(robot_label_noise))
-    info = dataset_info(cfg)
+    ir = cfg.index_range
+    a, b = ir if isinstance(ir, tuple) else parse_index_range(ir, DEFAULT_COUNT if count is None else count)
+    if count is not None and ir is not None and b > count:
+        raise UserError(f"--index-range: {a}:{b} reaches past --count {count} (a shard lies within 0:count)")
+    settings = WindowSettings(
+        scenarios=tuple(f.name for f in fams),
+        scenario_paths=None if paths is None else tuple(str(p) for p in paths),
+        seed=seed, rate=float(rate), window=float(window), label_mix=mix,
+        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise))
+    info = dataset_info(settings)
     summary = Summary()
-    worker = _Worker(cfg)
-    out = Path(out)
+    worker = _Worker(settings)
+    out = Path(cfg.out)
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
+    workers = plan_workers(workers, b - a)
 
     def windows(results):
         for _, sc in results:
@@ -355,29 +439,42 @@ def generate_store(out, scenarios=None, count: int = 1000, seed: int = 0, rate: 
             import multiprocessing as mp
 
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            pool = ctx.Pool(workers, initializer=_ignore_sigint)
+            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
             results = pool.imap(worker, range(a, b), chunksize=max(1, min(16, (b - a) // (4 * workers) or 1)))
         else:
             results = map(worker, range(a, b))
-        path = write_store(out, info, windows(results), split_fractions=split_fractions, seed=int(seed),
-                           progress=progress, total=b - a)
+        path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
+                           progress=cfg.progress, total=b - a)
     finally:
         if pool is not None:
             pool.terminate()
             pool.join()
     if summary.windows == 0:
         raise UserError("generate: no window was kept (every window disagreed under --agree-only)")
-    if summary_file:
-        _write_json(Path(str(path) + ".summary.json"), dict(summary.to_dict(), index_range=[a, b], seed=int(seed)))
-    generate_store.last_summary = summary
-    return path
+    summary_path = None
+    if cfg.summary_file:
+        summary_path = Path(str(path) + ".summary.json")
+        _write_json(summary_path, dict(summary.to_dict(), index_range=[a, b], seed=seed))
+    return GenerateResult(path=Path(path), summary=summary, summary_path=summary_path,
+                          index_range=(a, b), workers=workers)
 
 
-def _ignore_sigint():
-    """Workers leave Ctrl-C to the parent, which stops them and discards the partial file."""
+def _worker_init(parent: int):
+    """A worker leaves Ctrl-C to the parent (which stops it and discards the partial file) and
+    dies with the parent, however the parent ends."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            pr_set_pdeathsig = 1
+            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # the parent died before the line above took effect
+        os._exit(1)
 
 
 def _write_json(path: Path, obj):
@@ -392,11 +489,14 @@ def add_arguments(parser) -> None:
                         help="comma-separated family names (default: the whole catalogue; see `stars scenarios`)")
     parser.add_argument("--scenarios-dir", action="append", default=None, metavar="PATH",
                         help="folder of *.toml families or one file, instead of the built-in catalogue (repeatable)")
-    parser.add_argument("--count", default="1000", help="number of windows (default 1000)")
-    parser.add_argument("--seed", default="0", help="base seed; window i uses SeedSequence([seed, i]) (default 0)")
+    parser.add_argument("--count", default=None,
+                        help="number of windows (default 1000); with --index-range, the run the shard belongs to")
+    parser.add_argument("--seed", default="0", help="base seed >= 0; window i uses SeedSequence([seed, i]) (default 0)")
     parser.add_argument("--rate", default=None, help="recording rate in Hz, dividing 20 (default: the families', 5)")
-    parser.add_argument("--window", default=None, help="window length in seconds (default: the families', 8)")
-    parser.add_argument("--workers", default="1", help="worker processes (default 1; output bytes do not depend on it)")
+    parser.add_argument("--window", default=None,
+                        help="window length in seconds, at most 600 (default: the families', 8)")
+    parser.add_argument("--workers", default="1",
+                        help="worker processes, at most the CPU count (default 1; output bytes do not depend on it)")
     parser.add_argument("--label-mix", default="balanced",
                         help="'balanced' (default: focus intent uniform over the five), 'natural' "
                              "(families' own mixtures) or weights such as avoid=2,follow=1,yield=1")
@@ -428,16 +528,17 @@ def _float(name, v) -> float | None:
 
 
 def run(args) -> int:
-    path = generate_store(
-        args.out, scenarios=args.scenarios, count=_int("count", args.count), seed=_int("seed", args.seed),
+    res = generate_store(GenerateConfig(
+        out=args.out, scenarios=args.scenarios,
+        count=None if args.count is None else _int("count", args.count), seed=_int("seed", args.seed),
         rate=_float("rate", args.rate), window=_float("window", args.window),
         workers=_int("workers", args.workers), label_mix=args.label_mix, agree_only=args.agree_only,
-        index_range=args.index_range, progress=not args.no_progress, scenario_paths=args.scenarios_dir,
+        index_range=args.index_range, progress=not args.no_progress,
+        scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
         robot_label_noise=_float("robot-label-noise", args.robot_label_noise),
-    )
-    print(generate_store.last_summary.text())
-    print(f"wrote {path} ({generate_store.last_summary.windows} windows) and {path}.summary.json",
-          file=sys.stdout)
+    ))
+    print(res.summary.text())
+    print(f"wrote {res.path} ({res.summary.windows} windows) and {res.summary_path}", file=sys.stdout)
     return 0
 
 

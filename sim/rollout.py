@@ -137,12 +137,16 @@ def rollout(env, policies: dict[str, Callable] | None = None, seed: int | None =
     ret, contacts, step = 0.0, 0, 0
     while env.agents:
         v = env.builtin_actions()
-        for a, fn in policies.items():
-            if a in obs:
-                v[idx[a]] = np.asarray(fn(obs[a]), float).reshape(2)
-        obs, rew, _, _, infos = env.step_array(v)
-        ret += rew.get("robot", 0.0)
-        contacts += int(infos.get("robot", {}).get("contact", False))
+        if policies:
+            for a, fn in policies.items():
+                if a in obs:
+                    v[idx[a]] = np.asarray(fn(obs[a]), float).reshape(2)
+            obs, rew, _, _, infos = env.step_array(v)
+            r, contact = rew.get("robot", 0.0), infos.get("robot", {}).get("contact", False)
+        else:  # nobody reads observations: skip forming them
+            r, contact = env.advance(v)
+        ret += r
+        contacts += int(contact)
         step += 1
         if step % record_every == 0:
             record(step // record_every)

@@ -1,5 +1,8 @@
 """`stars generate`: determinism over workers and shards, store contents, errors, interruption."""
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,6 +12,12 @@ from stars.store import Store, merge_stores
 from stars.vocab import ACTIONS
 
 FAMS = "frontal_approach,pedestrian_overtaking,following_leading,intersection"
+
+
+def generate(out, **kw):
+    """``generate_store`` on a config, quietly; returns the store's path."""
+    kw.setdefault("progress", False)
+    return gen.generate_store(gen.GenerateConfig(out=out, **kw)).path
 
 
 def windows(path):
@@ -24,25 +33,25 @@ def same(a, b):
 
 
 def test_same_seed_same_store_with_1_and_2_workers(tmp_path):
-    a = gen.generate_store(tmp_path / "a.h5", scenarios=FAMS, count=10, seed=4, progress=False)
-    b = gen.generate_store(tmp_path / "b.h5", scenarios=FAMS, count=10, seed=4, progress=False)
-    c = gen.generate_store(tmp_path / "c.h5", scenarios=FAMS, count=10, seed=4, workers=2, progress=False)
+    a = generate(tmp_path / "a.h5", scenarios=FAMS, count=10, seed=4)
+    b = generate(tmp_path / "b.h5", scenarios=FAMS, count=10, seed=4)
+    c = generate(tmp_path / "c.h5", scenarios=FAMS, count=10, seed=4, workers=2)
     assert same(a, b) and same(a, c)
     assert a.read_bytes() == c.read_bytes()
-    d = gen.generate_store(tmp_path / "d.h5", scenarios=FAMS, count=10, seed=5, progress=False)
+    d = generate(tmp_path / "d.h5", scenarios=FAMS, count=10, seed=5)
     assert not same(a, d)
 
 
 def test_shards_merge_into_the_full_run(tmp_path):
-    full = gen.generate_store(tmp_path / "full.h5", scenarios=FAMS, count=8, seed=1, progress=False)
-    s0 = gen.generate_store(tmp_path / "s0.h5", scenarios=FAMS, count=8, seed=1, index_range="0:3", progress=False)
-    s1 = gen.generate_store(tmp_path / "s1.h5", scenarios=FAMS, count=8, seed=1, index_range="3:8", progress=False)
+    full = generate(tmp_path / "full.h5", scenarios=FAMS, count=8, seed=1)
+    s0 = generate(tmp_path / "s0.h5", scenarios=FAMS, count=8, seed=1, index_range="0:3")
+    s1 = generate(tmp_path / "s1.h5", scenarios=FAMS, count=8, seed=1, index_range="3:8")
     merged = merge_stores([s0, s1], tmp_path / "merged.h5")
     assert same(full, merged)
 
 
 def test_store_contents(tmp_path):
-    p = gen.generate_store(tmp_path / "s.h5", count=24, seed=0, progress=False)
+    p = generate(tmp_path / "s.h5", count=24, seed=0)
     ws, splits, info = windows(p)
     assert info.node_attr_dim == 592 and info.has_attributes == {"robot": True, "human": False}
     assert info.node_label_vocabs["cause"] == ACTIONS == info.node_label_vocabs["observed"]
@@ -63,12 +72,14 @@ def test_store_contents(tmp_path):
 
 
 def test_agree_only_keeps_agreeing_windows(tmp_path):
-    p = gen.generate_store(tmp_path / "s.h5", scenarios=FAMS, count=12, seed=2, agree_only=True, progress=False)
-    ws, _, _ = windows(p)
+    res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "s.h5", scenarios=FAMS, count=12, seed=2,
+                                                agree_only=True, progress=False))
+    ws, _, _ = windows(res.path)
     for w in ws:
         c, o = w.node_labels["cause"], w.node_labels["observed"]
         assert np.array_equal(c[o >= 0], o[o >= 0])
-    assert gen.generate_store.last_summary.windows + gen.generate_store.last_summary.dropped == 12
+    assert res.summary.windows + res.summary.dropped == 12 and res.summary.windows == len(ws)
+    assert res.index_range == (0, 12) and res.summary_path == tmp_path / "s.h5.summary.json"
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -80,6 +91,10 @@ def test_agree_only_keeps_agreeing_windows(tmp_path):
     (["--scenarios", "nope"], "--scenarios"),
     (["--index-range", "5:2"], "--index-range"),
     (["--workers", "0"], "--workers"),
+    (["--seed", "-1"], "--seed"),
+    (["--window", "1e7"], "--window"),
+    (["--window", "601"], "--window"),
+    (["--count", "5", "--index-range", "0:8"], "--index-range"),
 ])
 def test_bad_cli_values_exit_2(tmp_path, capsys, args, needle):
     rc = main(["generate", "--out", str(tmp_path / "x.h5"), "--count", "2", "--no-progress"] + args)
@@ -103,7 +118,7 @@ def test_cli_writes_and_reports(tmp_path, capsys):
 
 
 def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch):
-    keep = gen.generate_store(tmp_path / "s.h5", scenarios=FAMS, count=2, seed=0, progress=False)
+    keep = generate(tmp_path / "s.h5", scenarios=FAMS, count=2, seed=0)
     before = keep.read_bytes()
     real = gen.simulate_window
     calls = {"n": 0}
@@ -116,9 +131,77 @@ def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch):
 
     monkeypatch.setattr(gen, "simulate_window", boom)
     with pytest.raises(KeyboardInterrupt):
-        gen.generate_store(tmp_path / "s.h5", scenarios=FAMS, count=10, seed=9, progress=False)
+        generate(tmp_path / "s.h5", scenarios=FAMS, count=10, seed=9)
     with pytest.raises(KeyboardInterrupt):
         calls["n"] = 0
-        gen.generate_store(tmp_path / "new.h5", scenarios=FAMS, count=10, seed=9, progress=False)
+        generate(tmp_path / "new.h5", scenarios=FAMS, count=10, seed=9)
     assert keep.read_bytes() == before  # the previous store is intact
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5", "s.h5.summary.json"]
+
+
+def test_index_range_within_count_and_count_optional(tmp_path):
+    # a shard given with the run's --count must lie inside it; without --count any range goes
+    p = generate(tmp_path / "a.h5", scenarios=FAMS, count=8, seed=1, index_range="5:8")
+    q = generate(tmp_path / "b.h5", scenarios=FAMS, seed=1, index_range="5:8")
+    assert same(p, q)
+    with Store(p) as st:
+        assert sorted(st[i].meta["index"] for i in range(len(st))) == [5, 6, 7]
+
+
+def test_workers_are_capped_at_cpus_and_windows(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(gen, "usable_cpus", lambda: 2)
+    assert gen.plan_workers(1, 10) == 1 and gen.plan_workers(2, 10) == 2
+    assert gen.plan_workers(64, 2) == 2 and "warning: --workers 64" in capsys.readouterr().err
+    assert gen.plan_workers(2, 1) == 1  # never more workers than windows
+    res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "s.h5", scenarios=FAMS, count=1, workers=2,
+                                                progress=False))
+    assert res.workers == 1 and capsys.readouterr().err == ""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_die_with_their_parent(tmp_path):
+    """A generating parent killed with SIGKILL leaves no worker behind."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    code = (f"import sim.generate as g; g.usable_cpus = lambda: 2; "
+            f"g.generate_store(g.GenerateConfig(out={str(tmp_path / 'x.h5')!r}, count=400, workers=2, progress=False))")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")]))
+    parent = subprocess.Popen([sys.executable, "-c", code], env=env)
+    kids: list[int] = []
+    for _ in range(200):  # wait until both workers run
+        time.sleep(0.1)
+        kids = _children(parent.pid)
+        if len(kids) >= 2:
+            break
+    assert len(kids) >= 2, "the workers never started"
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.1)
+    assert not any(_alive(k) for k in kids)
+    assert not (tmp_path / "x.h5").exists()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

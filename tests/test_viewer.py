@@ -482,7 +482,8 @@ def test_view_real_navwareset_scene(tmp_path):
 
 def test_view_generated_store(tmp_path):
     generate = pytest.importorskip("sim.generate")
-    store = generate.generate_store(tmp_path / "gen.h5", count=3, seed=0, progress=False, summary_file=False)
+    store = generate.generate_store(generate.GenerateConfig(out=tmp_path / "gen.h5", count=3, seed=0, progress=False,
+                                                            summary_file=False)).path
     from stars.store import Store
 
     with Store(store) as st:
