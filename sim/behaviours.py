@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.geometry import StateGeometry, Walls, row_sum, state_geometry
+from sim.geometry import StateGeometry, Walls, state_geometry
 from stars.vocab import ACTIONS
 
 AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
@@ -138,88 +138,108 @@ def _clip_norm(v: np.ndarray, vmax: np.ndarray) -> np.ndarray:
     return v * s[..., None]
 
 
+def _bdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``[B]`` dot products of ``[B, 2]`` vectors, with BLAS's own arithmetic (``x @ y`` each)."""
+    return (x[:, None, :] @ y[:, :, None])[:, 0, 0]
+
+
+def _bmv(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``[B, N]`` products of ``[B, N, 2]`` matrices with ``[B, 2]`` vectors (``a @ x`` each)."""
+    return (a @ x[:, :, None])[..., 0]
+
+
 class CrowdBehaviour:
-    """The built-in policies of one episode (all agents, vectorised).
+    """The built-in policies of ``B`` episodes of one shape (all agents, vectorised).
 
     Args:
-        spec: the :class:`scenarios.catalogue.EpisodeSpec` (modes, speeds, robot style).
+        specs: :class:`scenarios.catalogue.EpisodeSpec` (or a list of them with the same number
+            of agents and walls): modes, speeds, the robot's style.
         dt: control period in seconds.
         params: :class:`BehaviourParams`.
+
+    Arrays are ``[B, N, ...]`` (episode, agent). Every operation is elementwise or a
+    per-episode sum or product, so an episode's commands do not depend on the others in the
+    batch (tests/test_sim_batch.py checks batched and single rollouts are equal bit for bit).
     """
 
-    def __init__(self, spec, dt: float, params: BehaviourParams | None = None):
+    def __init__(self, specs, dt: float, params: BehaviourParams | None = None):
+        specs = list(specs) if isinstance(specs, list | tuple) else [specs]
         p = self.p = params or BehaviourParams()
         self.dt = float(dt)
-        self.modes = np.asarray(spec.modes, np.int64).copy()
-        n = self.n = self.modes.shape[0]
-        self.speed = np.asarray(spec.speed, float)
-        self.max_speed = np.asarray(spec.max_speed, float)
-        self.radius = np.asarray(spec.radius, float)
-        self.walls = np.asarray(spec.walls, float).reshape(-1, 4)
-        self.style = dict(spec.style)
-        self.triggered = np.zeros(n, bool)  # avoid: the robot entered the trigger region
-        self.acted = np.zeros(n)  # seconds the mode-specific controller was in charge
-        self.side = np.zeros(n)  # avoid / overtake side (+1 left of the robot's heading)
-        self.crossing = np.zeros(n, bool)  # avoid: the route crosses the robot's path
-        self.lat_engage = np.zeros(n)  # avoid: lateral offset when the robot was noticed
-        self.lat0 = np.full(n, np.nan)  # lateral offset at the first step (overtake return line)
+        self.modes = np.stack([np.asarray(s.modes, np.int64) for s in specs])
+        b, n = self.b, self.n = self.modes.shape
+        self.speed = np.stack([np.asarray(s.speed, float) for s in specs])
+        self.max_speed = np.stack([np.asarray(s.max_speed, float) for s in specs])
+        self.radius = np.stack([np.asarray(s.radius, float) for s in specs])
+        self.walls = np.stack([np.asarray(s.walls, float).reshape(-1, 4) for s in specs])
+        self.style = [dict(s.style) for s in specs]
+        self.clearance = np.array([st.get("clearance", 0.5) for st in self.style], float)
+        self.hesitation = np.array([st.get("hesitation", 0.0) for st in self.style], float)
+        self.jerkiness = np.array([st.get("jerkiness", 0.0) for st in self.style], float)
+        self.triggered = np.zeros((b, n), bool)  # avoid: the robot entered the trigger region
+        self.acted = np.zeros((b, n))  # seconds the mode-specific controller was in charge
+        self.side = np.zeros((b, n))  # avoid / overtake side (+1 left of the robot's heading)
+        self.crossing = np.zeros((b, n), bool)  # avoid: the route crosses the robot's path
+        self.lat_engage = np.zeros((b, n))  # avoid: lateral offset when the robot was noticed
+        self.lat0 = np.full((b, n), np.nan)  # lateral offset at the first step (overtake return line)
         self._lat0_missing = True
-        self.phase = np.zeros(n, np.int64)  # overtake: 0 passing, 1 cutting back, 2 done
-        self.was_behind = np.zeros(n, bool)
-        self.passed = np.zeros(n, bool)
-        self.yield_time = np.zeros(n)
-        self.yield_done = np.zeros(n, bool)
-        self.hesitate_left = 0.0
+        self.phase = np.zeros((b, n), np.int64)  # overtake: 0 passing, 1 cutting back, 2 done
+        self.was_behind = np.zeros((b, n), bool)
+        self.passed = np.zeros((b, n), bool)
+        self.yield_time = np.zeros((b, n))
+        self.yield_done = np.zeros((b, n), bool)
+        self.hesitate_left = np.zeros(b)
         self.t = 0.0  # seconds since the episode began
         self.robot_dir = None
-        self.jerk = np.zeros((n, 2))
+        self.jerk = np.zeros((b, n, 2))
         # per-episode constants (modes, radii and speeds do not change within an episode)
         m = self.modes
-        is_ped = np.arange(n) > 0
+        is_ped = np.arange(n)[None, :] > 0
         self._mode = {k: is_ped & (m == k) for k in (AVOID, FOLLOW, OVERTAKE, YIELD)}
         self._has = {k: bool(v.any()) for k, v in self._mode.items()}
         # not_consider ignores the robot; follow and overtake handle it with their own controllers
         self._ignore = is_ped & ((m == NOT_CONSIDER) | (m == FOLLOW) | (m == OVERTAKE))
         gain = np.where(m == AVOID, p.robot_repulsion_avoid, 1.0)
-        gain[0] = 1.0
+        gain[:, 0] = 1.0
         self._gain = gain
-        self._ones = np.ones(n, bool)
+        self._ones = np.ones((b, n), bool)
         self._walls = Walls(self.walls)
-        self._r_col, self._r_row = self.radius[:, None], self.radius[None, :]
-        pair_ok = ~np.eye(n, dtype=bool)
-        pair_ok[:, 0] &= ~self._ignore
-        self._pair_ok = pair_ok
-        self._pair_ok_t = np.ascontiguousarray(pair_ok.T)
+        self._r_row, self._r_col = self.radius[:, None, :], self.radius[:, :, None]
+        # [b, j, i]: may i be pushed by j (not itself; not the robot when i ignores it)
+        pair_ok_t = np.broadcast_to(~np.eye(n, dtype=bool), (b, n, n)).copy()
+        pair_ok_t[:, 0, :] &= ~self._ignore
+        self._pair_ok_t = pair_ok_t
         self._a_dir = min(1.0, self.dt / p.robot_heading_tau)
         self._tan_turn = np.tan(p.robot_max_turn)
         self._jerk_gain = np.sqrt(1 - p.jerk_memory**2)
         self._ped_jerk = self._jerk_gain * p.ped_noise
-        self._follow_gap = p.follow_gap + self.radius + self.radius[0]
-        self._over_ahead = p.overtake_ahead + self.radius + self.radius[0]
-        self._over_lane = p.overtake_lane + self.radius + self.radius[0]
-        self._avoid_behind = p.avoid_behind + self.radius + self.radius[0]
+        r0 = self.radius[:, :1]
+        self._follow_gap = p.follow_gap + self.radius + r0
+        self._over_ahead = p.overtake_ahead + self.radius + r0
+        self._over_lane = p.overtake_lane + self.radius + r0
+        self._avoid_behind = p.avoid_behind + self.radius + r0
 
     @property
     def engaged(self) -> np.ndarray:
-        """``[N]`` did the pedestrian's mode show: its controller was in charge for at least
+        """``[B, N]`` did the pedestrian's mode show: its controller was in charge for at least
         ``min_expressed`` seconds (an overtaker: it was behind the robot and got ahead)."""
         out = self.acted >= self.p.min_expressed - 1e-9
-        return np.where(self.modes == OVERTAKE, self.passed, out) & (np.arange(self.n) > 0)
+        return np.where(self.modes == OVERTAKE, self.passed, out) & (np.arange(self.n)[None, :] > 0)
 
     # -- the base walker -------------------------------------------------------------------
     def geometry(self, pos: np.ndarray) -> StateGeometry:
-        """The pair and wall geometry of ``pos`` (:func:`sim.geometry.state_geometry`)."""
+        """The pair and wall geometry of ``pos [B, N, 2]`` (:func:`sim.geometry.state_geometry`)."""
         return state_geometry(pos, self._walls, self.p.agent_cutoff)
 
     def walker(self, pos, vel, target, active, ignore_robot: np.ndarray | None = None,
                robot_gain: np.ndarray | None = None, final: np.ndarray | None = None,
                geom: StateGeometry | None = None) -> np.ndarray:
-        """Social-force velocity command ``[N, 2]`` toward ``target`` avoiding agents and walls.
+        """Social-force velocity command ``[B, N, 2]`` toward ``target`` avoiding agents and walls.
 
-        ``ignore_robot [N]``: rows whose neighbour set excludes agent 0 (default: the modes');
-        ``robot_gain [N]`` scales the robot's repulsion per row; ``final [N]``: the target is
-        the goal (slow down on arrival), not a via point; ``geom``: the state's geometry
-        (:meth:`geometry`), formed here if not given.
+        ``ignore_robot [B, N]``: agents whose neighbour set excludes the robot (default: the
+        modes'); ``robot_gain [B, N]`` scales the robot's repulsion per agent; ``final
+        [B, N]``: the target is the goal (slow down on arrival), not a via point; ``geom``:
+        the state's geometry (:meth:`geometry`), formed here if not given.
         """
         if geom is None:
             geom = self.geometry(pos)
@@ -230,19 +250,19 @@ class CrowdBehaviour:
         p = self.p
         tg = target - pos
         dist = _norm(tg)
-        e = tg / np.maximum(dist, 1e-9)[:, None]
+        e = tg / np.maximum(dist, 1e-9)[..., None]
         slow = np.minimum(1.0, dist / p.arrive)
         if final is not None:
             slow = np.where(final, slow, 1.0)
-        v0 = e * (self.speed * slow)[:, None]
+        v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
-        heading = np.where((sp > 0.2)[:, None], vel / np.maximum(sp, 1e-9)[:, None], e)
+        heading = np.where((sp > 0.2)[..., None], vel / np.maximum(sp, 1e-9)[..., None], e)
         pairs = geom.pairs
         if ignore_robot is None:
             pair_ok_t, ignore_robot = self._pair_ok_t, self._ignore
         else:
-            pair_ok_t = ~np.eye(self.n, dtype=bool)
-            pair_ok_t[0] &= ~ignore_robot
+            pair_ok_t = np.broadcast_to(~np.eye(self.n, dtype=bool), (self.b, self.n, self.n)).copy()
+            pair_ok_t[:, 0, :] &= ~ignore_robot
         if pairs.dense:
             f = self._social_dense(pairs, heading, active, pair_ok_t, robot_gain)
         else:
@@ -252,126 +272,130 @@ class CrowdBehaviour:
             wn = geom.wn
             wm = p.wall_strength * np.exp(-np.maximum(wn - self._r_row, 0.0) / p.wall_range) * (wn < 1.5)
             inv = np.maximum(wn, 1e-9)
-            f_wall = np.empty((self.n, 2))
-            f_wall[:, 0] = (wm * geom.wx / inv).sum(0)  # wall rows in order
-            f_wall[:, 1] = (wm * geom.wy / inv).sum(0)
+            f_wall = np.empty((self.b, self.n, 2))
+            f_wall[..., 0] = (wm * geom.wx / inv).sum(1)  # wall rows in order
+            f_wall[..., 1] = (wm * geom.wy / inv).sum(1)
             f += f_wall
         return v0 + f, v0, f_wall
 
     def _social_dense(self, pairs, heading, active, pair_ok_t, robot_gain):
-        """Agent repulsion over all pairs, laid out ``[j, i]`` (neighbour rows, agent columns)."""
+        """Agent repulsion over all pairs, laid out ``[b, j, i]`` (neighbour rows, agent columns)."""
         p = self.p
         nd = pairs.nd
         mask = (nd < p.agent_cutoff) & pair_ok_t
         if not active.all():
-            mask &= active[:, None] & active[None, :]
+            mask &= active[:, :, None] & active[:, None, :]
         inv = np.maximum(nd, 1e-9)
         n0, n1 = pairs.ox / inv, pairs.oy / inv
         gap = nd - self._r_row - self._r_col
         mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
-        h0, h1 = heading[:, 0], heading[:, 1]
+        h0, h1 = heading[:, None, :, 0], heading[:, None, :, 1]
         cos_phi = -(n0 * h0 + n1 * h1)
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         if robot_gain is not None:
-            mag[0] *= robot_gain
+            mag[:, 0, :] *= robot_gain
         mag = np.where(mask, mag * w, 0.0)
-        f = np.empty((self.n, 2))
-        f[:, 0] = (mag * n0).sum(0)  # neighbour rows in order
-        f[:, 1] = (mag * n1).sum(0)
+        f = np.empty((self.b, self.n, 2))
+        f[..., 0] = (mag * n0).sum(1)  # neighbour rows in order
+        f[..., 1] = (mag * n1).sum(1)
         # this sum runs along contiguous [i, j] rows: numpy's pairwise sum, as it always did
-        side = p.pass_right * np.ascontiguousarray((mag * np.maximum(cos_phi, 0)).T).sum(1)
-        f[:, 0] += side * h1
-        f[:, 1] += side * -h0
+        side = p.pass_right * np.ascontiguousarray((mag * np.maximum(cos_phi, 0)).transpose(0, 2, 1)).sum(-1)
+        f[..., 0] += side * heading[..., 1]
+        f[..., 1] += side * -heading[..., 0]
         return f
 
     def _social_sparse(self, pairs, heading, active, ignore_robot, robot_gain):
-        """The same forces over the close pairs only (``pairs`` sparse, sorted by ``(i, j)``)."""
+        """The same forces over the close pairs only (one episode; pairs sorted by ``(i, j)``)."""
         p = self.p
+        n = self.n
+        act, hd, rad = active[0], heading[0], self.radius[0]
         i, j = pairs.i, pairs.j
-        keep = (pairs.nd < p.agent_cutoff) & active[i] & active[j] & ~((j == 0) & ignore_robot[i])
+        keep = (pairs.nd < p.agent_cutoff) & act[i] & act[j] & ~((j == 0) & ignore_robot[0][i])
         i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
         inv = np.maximum(nd, 1e-9)
         n0, n1 = d[:, 0] / inv, d[:, 1] / inv
-        gap = nd - self.radius[i] - self.radius[j]
+        gap = nd - rad[i] - rad[j]
         mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
-        hi = heading[i]
+        hi = hd[i]
         cos_phi = -(n0 * hi[:, 0] + n1 * hi[:, 1])
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         if robot_gain is not None:
-            mag = np.where(j == 0, mag * robot_gain[i], mag)
+            mag = np.where(j == 0, mag * robot_gain[0][i], mag)
         mag = mag * w
-        f = np.empty((self.n, 2))
-        f[:, 0] = row_sum(self.n, i, mag * n0)
-        f[:, 1] = row_sum(self.n, i, mag * n1)
-        side = p.pass_right * row_sum(self.n, i, mag * np.maximum(cos_phi, 0))
-        f[:, 0] += side * heading[:, 1]
-        f[:, 1] += side * -heading[:, 0]
+        f = np.empty((1, n, 2))
+        f[0, :, 0] = np.bincount(i, mag * n0, minlength=n)  # each agent's pairs in order
+        f[0, :, 1] = np.bincount(i, mag * n1, minlength=n)
+        side = p.pass_right * np.bincount(i, mag * np.maximum(cos_phi, 0), minlength=n)
+        f[0, :, 0] += side * hd[:, 1]
+        f[0, :, 1] += side * -hd[:, 0]
         return f
 
     # -- the policy --------------------------------------------------------------------------
     def act(self, pos, vel, heading, target, active, noise: np.ndarray, uniform: np.ndarray,
             final: np.ndarray | None = None, geom: StateGeometry | None = None) -> np.ndarray:
-        """Desired velocities ``[N, 2]`` of every agent.
+        """Desired velocities ``[B, N, 2]`` of every agent.
 
         Args:
-            pos, vel: ``[N, 2]``; heading ``[N]``; target ``[N, 2]`` (current waypoint);
-            active ``[N]`` bool; noise ``[N, 2]`` standard normal; uniform ``[N]`` in [0, 1);
-            final ``[N]`` bool: the target is the goal, not a via point; geom: the state's
-            pair and wall geometry (:meth:`geometry`), if the caller has it.
+            pos, vel: ``[B, N, 2]``; heading ``[B, N]``; target ``[B, N, 2]`` (current
+            waypoint); active ``[B, N]`` bool; noise ``[B, N, 2]`` standard normal; uniform
+            ``[B, N]`` in [0, 1); final ``[B, N]`` bool: the target is the goal, not a via
+            point; geom: the state's pair and wall geometry (:meth:`geometry`), if the caller
+            has it.
 
         Each mode's controller runs only when some pedestrian has that mode (the others'
         commands and state are untouched by it either way).
         """
         p = self.p
-        rp, rv = pos[0], vel[0]
-        r_speed = float(np.linalg.norm(rv))
+        rp, rv = pos[:, 0], vel[:, 0]
+        r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
         # swerve does not redefine "behind" and "ahead"
-        now = rv / r_speed if r_speed > 0.15 else np.array([np.cos(heading[0]), np.sin(heading[0])])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            now = np.where((r_speed > 0.15)[:, None], rv / r_speed[:, None],
+                           np.stack([np.cos(heading[:, 0]), np.sin(heading[:, 0])], -1))
         if self.robot_dir is None:
             self.robot_dir = now
         else:
             a = self._a_dir
             d = (1 - a) * self.robot_dir + a * now
-            self.robot_dir = d / max(np.linalg.norm(d), 1e-9)
+            self.robot_dir = d / np.maximum(np.sqrt(_bdot(d, d)), 1e-9)[:, None]
         rh = self.robot_dir
-        rn = np.array([-rh[1], rh[0]])
-        rel = pos - rp
-        along = rel @ rh
-        lat = rel @ rn
+        rn = np.stack([-rh[:, 1], rh[:, 0]], -1)
+        rel = pos - rp[:, None, :]
+        along = _bmv(rel, rh)
+        lat = _bmv(rel, rn)
         if geom is None:
             geom = self.geometry(pos)
         pairs = geom.pairs
-        dist = pairs.nd[:, 0] if pairs.dense else _norm(rel)
+        dist = pairs.nd[:, 0, :] if pairs.dense else _norm(rel)
         if self._lat0_missing:
             self.lat0 = np.where(np.isnan(self.lat0), lat, self.lat0)
             self._lat0_missing = bool(np.isnan(self.lat0).any())
-        robot_on = bool(active[0])
+        robot_on = active[:, :1]
 
         if final is None:
             final = self._ones
         v, v0, f_wall = self._walker(pos, vel, target, active, None, self._gain, final, geom)
-        v[0] = self._robot(pos, vel, target, active, noise, uniform, bool(final[0]), f_wall,
-                           pairs.nd[0, 1:] if pairs.dense else None)
-        if robot_on:
-            if self._has[AVOID]:
-                v = self._avoid(v, pos, target, active, rp, rh, rn, along, lat, dist)
-            if self._has[YIELD]:
-                v = self._yield(v, active, along, dist)
-            if self._has[FOLLOW] or self._has[OVERTAKE]:
-                # the social terms from other pedestrians and walls (the walker minus its goal term)
-                v_social = v - v0
-                if self._has[FOLLOW]:
-                    v = self._follow(v, v_social, pos, active, rp, rv, rh, dist)
-                if self._has[OVERTAKE]:
-                    v = self._overtake(v, v_social, active, rh, rn, r_speed, along, lat)
+        v[:, 0] = self._robot(pos, vel, target, active, noise, uniform, final[:, 0], f_wall,
+                              pairs.nd[:, 0, 1:] if pairs.dense else None)
+        if self._has[AVOID]:
+            v = self._avoid(v, pos, target, active & robot_on, rp, rh, rn, along, lat, dist)
+        if self._has[YIELD]:
+            v = self._yield(v, active & robot_on, along, dist)
+        if self._has[FOLLOW] or self._has[OVERTAKE]:
+            # the social terms from other pedestrians and walls (the walker minus its goal term)
+            v_social = v - v0
+            if self._has[FOLLOW]:
+                v = self._follow(v, v_social, pos, active & robot_on, rp, rv, rh, dist)
+            if self._has[OVERTAKE]:
+                v = self._overtake(v, v_social, active & robot_on, rh, rn, r_speed, along, lat)
 
         self.t += self.dt
         # pedestrians' own small correlated noise
-        self.jerk[1:] = p.jerk_memory * self.jerk[1:] + self._ped_jerk * noise[1:]
-        v[1:] += self.jerk[1:]
+        self.jerk[:, 1:] = p.jerk_memory * self.jerk[:, 1:] + self._ped_jerk * noise[:, 1:]
+        v[:, 1:] += self.jerk[:, 1:]
         v = _clip_norm(v, self.max_speed)
-        return np.where(active[:, None], v, 0.0)
+        return np.where(active[..., None], v, 0.0)
 
     def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
         """avoid: step out of the robot's look-ahead corridor."""
@@ -380,41 +404,45 @@ class CrowdBehaviour:
         in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
         trig = sel & in_path & (dist < p.avoid_trigger) & (self.t >= p.reaction_time)
         new = trig & (self.side == 0)
-        if new.any():
+        any_new = bool(new.any())
+        if any_new:
             self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
         self.triggered |= trig
         act_av = sel & self.triggered & (along > -1.0)
         self.acted += act_av * self.dt
-        if not (new.any() or act_av.any()):
+        any_act = bool(act_av.any())
+        if not (any_new or any_act):
             return v
+        rn_, rh_ = rn[:, None, :], rh[:, None, :]
         # a pedestrian whose route crosses the robot's path passes behind the robot; others
         # step sideways out of the path
         e_goal, _ = _unit(target - pos)
-        if new.any():
-            crossing = ((e_goal @ rn) * self.side < -p.avoid_cross_cos) & p.avoid_pass_behind
+        if any_new:
+            crossing = (_bmv(e_goal, rn) * self.side < -p.avoid_cross_cos) & p.avoid_pass_behind
             self.crossing = np.where(new, crossing, self.crossing)
             self.lat_engage = np.where(new, lat, self.lat_engage)
-        if not act_av.any():
+        if not any_act:
             return v
         # step at least avoid_min_step further out than where the robot was first noticed
         clear = np.maximum(p.avoid_clearance, self.side * self.lat_engage + p.avoid_min_step)
         push = p.avoid_gain * np.maximum(clear - self.side * lat, 0.0)
         push = np.minimum(push, p.avoid_max_lateral)
-        v_side = v + (self.side * push)[:, None] * rn
+        v_side = v + (self.side * push)[..., None] * rn_
+        out = np.where((act_av & ~self.crossing)[..., None], v_side, v)
         behind_on = act_av & self.crossing & (along > -0.3)
-        if behind_on.any():
-            # a crosser does not cut in front of the robot to get behind it: it steps off the
-            # path to its own side at its own speed, walks back along the path's edge and
-            # crosses behind the robot once it has passed (a speed drop would read as yielding)
-            lat_sp = np.minimum(np.maximum(push, p.avoid_cross_lateral * self.speed), self.speed)
-            back = np.sqrt(np.maximum(self.speed**2 - lat_sp**2, 0.0))
-            beside = np.abs(lat) > clear - 0.3  # on the path's edge already: head for behind the robot
-            aim = rp[None, :] - self._avoid_behind[:, None] * rh[None, :] + (self.side * clear)[:, None] * rn[None, :]
-            v_edge = (self.side * lat_sp)[:, None] * rn[None, :] - back[:, None] * rh[None, :]
-            v_aim = _unit(aim - pos)[0] * self.speed[:, None]
-            v_behind = np.where(beside[:, None], v_aim, v_edge) + (v - e_goal * self.speed[:, None])
-            return np.where(behind_on[:, None], v_behind, np.where((act_av & ~self.crossing)[:, None], v_side, v))
-        return np.where((act_av & ~self.crossing)[:, None], v_side, v)
+        if not behind_on.any():
+            return out
+        # a crosser does not cut in front of the robot to get behind it: it steps off the path
+        # to its own side at its own speed, walks back along the path's edge and crosses
+        # behind the robot once it has passed (a speed drop would read as yielding)
+        lat_sp = np.minimum(np.maximum(push, p.avoid_cross_lateral * self.speed), self.speed)
+        back = np.sqrt(np.maximum(self.speed**2 - lat_sp**2, 0.0))
+        beside = np.abs(lat) > clear - 0.3  # on the path's edge already: head for behind the robot
+        aim = rp[:, None, :] - self._avoid_behind[..., None] * rh_ + (self.side * clear)[..., None] * rn_
+        v_edge = (self.side * lat_sp)[..., None] * rn_ - back[..., None] * rh_
+        v_aim = _unit(aim - pos)[0] * self.speed[..., None]
+        v_behind = np.where(beside[..., None], v_aim, v_edge) + (v - e_goal * self.speed[..., None])
+        return np.where(behind_on[..., None], v_behind, out)
 
     def _yield(self, v, active, along, dist):
         """yield: slow to a near stop while the robot approaches and passes."""
@@ -430,16 +458,16 @@ class CrowdBehaviour:
         self.yield_done |= done
         on &= ~done
         self.acted += on * self.dt
-        return np.where(on[:, None], v * p.yield_speed, v)
+        return np.where(on[..., None], v * p.yield_speed, v)
 
     def _follow(self, v, v_social, pos, active, rp, rv, rh, dist):
         """follow: hold a point a gap behind the robot, at the robot's velocity."""
         p = self.p
         sel = self._mode[FOLLOW] & active
         self.acted += (sel & (dist < p.follow_engage)) * self.dt
-        goal_pt = rp[None, :] - self._follow_gap[:, None] * rh[None, :]
-        v_f = rv[None, :] + p.follow_gain * (goal_pt - pos)
-        return np.where(sel[:, None], v_f + v_social, v)
+        goal_pt = rp[:, None, :] - self._follow_gap[..., None] * rh[:, None, :]
+        v_f = rv[:, None, :] + p.follow_gain * (goal_pt - pos)
+        return np.where(sel[..., None], v_f + v_social, v)
 
     def _overtake(self, v, v_social, active, rh, rn, r_speed, along, lat):
         """overtake: passing lane beside the robot, faster, then back to the original line."""
@@ -454,54 +482,59 @@ class CrowdBehaviour:
         self.phase = np.where(sel & (self.phase == 1) & (along > ahead + p.overtake_done), 2, self.phase)
         lane = self.side * self._over_lane
         lat_target = np.where(self.phase == 0, lane, self.lat0)
-        fwd = np.maximum(self.speed, r_speed + p.overtake_margin)
+        fwd = np.maximum(self.speed, (r_speed + p.overtake_margin)[:, None])
         lat_v = np.clip(p.overtake_lateral_gain * (lat_target - lat), -p.overtake_max_lateral, p.overtake_max_lateral)
-        v_o = fwd[:, None] * rh[None, :] + lat_v[:, None] * rn[None, :] + v_social
-        return np.where((sel & (self.phase < 2))[:, None], v_o, v)
+        v_o = fwd[..., None] * rh[:, None, :] + lat_v[..., None] * rn[:, None, :] + v_social
+        return np.where((sel & (self.phase < 2))[..., None], v_o, v)
 
-    def _robot(self, pos, vel, target, active, noise, uniform, final: bool = True,
+    def _robot(self, pos, vel, target, active, noise, uniform, final: np.ndarray,
                f_wall: np.ndarray | None = None, nd_now: np.ndarray | None = None) -> np.ndarray:
-        """The robot's goal-seeking command with clearance, hesitation and jerkiness.
+        """The robot's goal-seeking command ``[B, 2]`` with clearance, hesitation and jerkiness.
 
-        ``f_wall``: the walker's wall term ``[N, 2]`` (``None`` without walls); ``nd_now``: the
-        robot's current distances to the pedestrians, if the caller has them.
+        ``final [B]``: its target is its goal; ``f_wall``: the walker's wall term
+        ``[B, N, 2]`` (``None`` without walls); ``nd_now [B, N - 1]``: the robot's current
+        distances to the pedestrians, if the caller has them.
         """
-        p, s = self.p, self.style
-        e, dg = _unit(target[0] - pos[0])
-        v = e * self.speed[0] * (min(1.0, dg / p.arrive) if final else 1.0)
+        p = self.p
+        e, dg = _unit(target[:, 0] - pos[:, 0])
+        v = e * self.speed[:, :1] * np.where(final, np.minimum(1.0, dg / p.arrive), 1.0)[:, None]
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
         ahead = pos + vel * p.robot_horizon
-        d_now = pos[0] - pos[1:]
-        d_pred = ahead[0] - ahead[1:]
+        d_now = pos[:, :1] - pos[:, 1:]
+        d_pred = ahead[:, :1] - ahead[:, 1:]
         if nd_now is None:
             nd_now = _norm(d_now)
-        d = np.where((_norm(d_pred) < nd_now)[:, None], d_pred, d_now)
+        d = np.where((_norm(d_pred) < nd_now)[..., None], d_pred, d_now)
         nd = _norm(d)
-        gap = nd - self.radius[1:] - self.radius[0] - s.get("clearance", 0.5)
-        n_ij = d / np.maximum(nd, 1e-9)[:, None]
-        cos_phi = -(n_ij @ e)
+        gap = nd - self.radius[:, 1:] - self.radius[:, :1] - self.clearance[:, None]
+        n_ij = d / np.maximum(nd, 1e-9)[..., None]
+        cos_phi = -_bmv(n_ij, e)
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
-        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[1:] * (nd < 4.0)
-        v = v + (mag[:, None] * n_ij).sum(0)
-        right = np.array([e[1], -e[0]])
-        v = v + p.pass_right * float((mag * np.maximum(cos_phi, 0)).sum()) * right
+        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[:, 1:] * (nd < 4.0)
+        v = v + (mag[..., None] * n_ij).sum(1)
+        right = np.stack([e[:, 1], -e[:, 0]], -1)
+        v = v + (p.pass_right * (mag * np.maximum(cos_phi, 0)).sum(-1))[:, None] * right
         if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
-            v = v + f_wall[0]
+            v = v + f_wall[:, 0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
         # more than robot_max_turn off the goal bearing (a planner's heading limit)
-        left = np.array([-e[1], e[0]])
-        fwd = float(v @ e)
-        side = float(v @ left)
-        lim = self._tan_turn * max(fwd, 0.0)
-        side = min(max(side, -lim), lim)
-        v = max(fwd, 0.0) * e + side * left
-        jerk = s.get("jerkiness", 0.0)
-        self.jerk[0] = p.jerk_memory * self.jerk[0] + self._jerk_gain * jerk * self.speed[0] * noise[0]
-        v = v + self.jerk[0]
-        if self.hesitate_left > 0:
-            self.hesitate_left -= self.dt
-            v = v * 0.0
-        elif uniform[0] < s.get("hesitation", 0.0) * self.dt:
-            self.hesitate_left = p.hesitation_time
+        left = np.stack([-e[:, 1], e[:, 0]], -1)
+        fwd = _bdot(v, e)
+        side = _bdot(v, left)
+        ahead_fwd = np.maximum(fwd, 0.0)
+        lim = self._tan_turn * ahead_fwd
+        side = np.minimum(np.maximum(side, -lim), lim)
+        v = ahead_fwd[:, None] * e + side[:, None] * left
+        self.jerk[:, 0] = (p.jerk_memory * self.jerk[:, 0]
+                           + (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None] * noise[:, 0])
+        v = v + self.jerk[:, 0]
+        # hesitation: a short stop now and then
+        stopped = self.hesitate_left > 0
+        if stopped.any():
+            self.hesitate_left = np.where(stopped, self.hesitate_left - self.dt, self.hesitate_left)
+            v = np.where(stopped[:, None], v * 0.0, v)
+        start = ~stopped & (uniform[:, 0] < self.hesitation * self.dt)
+        if start.any():
+            self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
         return v

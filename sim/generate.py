@@ -45,6 +45,8 @@ from stars.vocab import (
 DEFAULT_RATE = 5.0
 DEFAULT_WINDOW = 8.0
 DEFAULT_COUNT = 1000
+BATCH_WINDOWS = 64
+"""Windows handed out together; those of one shape among them are simulated in lockstep."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
 NOT_CONSIDER = ACTIONS.index("not_consider")
@@ -181,13 +183,34 @@ def simulate_window(family, rng: np.random.Generator, rate: float = DEFAULT_RATE
                     window: float = DEFAULT_WINDOW, focus: str | None = None,
                     mode_weights: dict | None = None, params=None):
     """Sample one episode of ``family`` from ``rng`` and roll it out; returns a ``Rollout``."""
-    from sim.env import CrowdEnv
-    from sim.rollout import rollout
+    spec = sample_episode(family, rng, focus, mode_weights)
+    return simulate_batch([spec], rate, window, params)[0]
+
+
+def sample_episode(family, rng: np.random.Generator, focus: str | None = None,
+                   mode_weights: dict | None = None):
+    """The episode of one window: ``family.sample`` and then the rollout's own seed draw (kept so
+    that the draws after it, such as label noise, stay where they were)."""
+    spec = family.sample(rng, focus=focus, mode_weights=mode_weights)
+    rng.integers(2**31 - 1)
+    return spec
+
+
+def simulate_batch(specs, rate: float = DEFAULT_RATE, window: float = DEFAULT_WINDOW, params=None):
+    """Roll out episodes with the built-in policies, those of one shape in lockstep; returns
+    their ``Rollout`` in the order given (each the same, bit for bit, as alone)."""
+    from sim.rollout import rollout_batch
+    from sim.world import shape_key
 
     control, every, _, cycles = control_setup(rate, window)
-    spec = family.sample(rng, focus=focus, mode_weights=mode_weights)
-    env = CrowdEnv(spec=spec, control_rate=control, max_cycles=cycles, params=params)
-    return rollout(env, seed=int(rng.integers(2**31 - 1)), record_every=every)
+    groups: dict[tuple, list[int]] = {}
+    for k, s in enumerate(specs):
+        groups.setdefault(shape_key(s), []).append(k)
+    out = [None] * len(specs)
+    for idx in groups.values():
+        for k, ro in zip(idx, rollout_batch([specs[k] for k in idx], control, cycles, every, params), strict=True):
+            out[k] = ro
+    return out
 
 
 def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = None,
@@ -254,7 +277,8 @@ class _Worker:
             self._focus_weights = focus_weights(self.families(), dict(self.cfg.label_mix))
         return self._focus_weights
 
-    def __call__(self, i: int):
+    def _episode(self, i: int):
+        """``(rng, family, focus, spec)`` of window ``i``: every draw before its rollout."""
         cfg = self.cfg
         fams = self.families()
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
@@ -275,16 +299,29 @@ class _Worker:
             k = table[focus][int(rng.integers(len(table[focus])))]
             weights = dict(cfg.label_mix)
         fam = fams[k]
-        ro = simulate_window(fam, rng, cfg.rate, cfg.window, focus=focus, mode_weights=weights)
-        meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
-                "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
-        sc = to_scenario(ro, f"{fam.name}/{i}", meta, rng, cfg.robot_label_noise)
-        if cfg.agree_only:
-            c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
-            lab = o >= 0
-            if not np.array_equal(c[lab], o[lab]):
-                return i, None
-        return i, sc
+        return rng, fam, focus, sample_episode(fam, rng, focus, weights)
+
+    def __call__(self, i: int):
+        return self.batch([i])[0]
+
+    def batch(self, indices) -> list[tuple[int, object]]:
+        """``(i, Scenario or None)`` for each window ``i``; the episodes of one shape are
+        simulated in lockstep (the bytes of a window do not depend on its batch)."""
+        cfg = self.cfg
+        eps = [self._episode(i) for i in indices]
+        ros = simulate_batch([e[3] for e in eps], cfg.rate, cfg.window)
+        out = []
+        for i, (rng, fam, focus, _), ro in zip(indices, eps, ros, strict=True):
+            meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
+                    "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
+            sc = to_scenario(ro, f"{fam.name}/{i}", meta, rng, cfg.robot_label_noise)
+            if cfg.agree_only:
+                c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+                lab = o >= 0
+                if not np.array_equal(c[lab], o[lab]):
+                    sc = None
+            out.append((int(i), sc))
+        return out
 
 
 class Summary:
@@ -425,14 +462,18 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
     workers = plan_workers(workers, b - a)
 
-    def windows(results):
-        for _, sc in results:
-            if sc is None:
-                summary.dropped += 1
-                continue
-            summary.add(sc)
-            yield sc
+    def windows(batches):
+        for batch in batches:
+            for _, sc in batch:
+                if sc is None:
+                    summary.dropped += 1
+                    continue
+                summary.add(sc)
+                yield sc
 
+    # windows go out in batches (simulated in lockstep), a few per worker for balance
+    size = max(1, min(BATCH_WINDOWS, -(-(b - a) // (4 * workers)) if workers > 1 else BATCH_WINDOWS))
+    chunks = [list(range(k, min(k + size, b))) for k in range(a, b, size)]
     pool = None
     try:
         if workers > 1:
@@ -440,9 +481,9 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
 
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
-            results = pool.imap(worker, range(a, b), chunksize=max(1, min(16, (b - a) // (4 * workers) or 1)))
+            results = pool.imap(worker.batch, chunks)
         else:
-            results = map(worker, range(a, b))
+            results = map(worker.batch, chunks)
         path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
                            progress=cfg.progress, total=b - a)
     finally:

@@ -1,18 +1,18 @@
 """Geometry of one simulator state, formed once per step and shared by the behaviours, the
-reward and the observations: agent pairs and agent-to-wall offsets.
+reward and the observations: agent pairs and agent-to-wall offsets, for ``B`` episodes at once.
 
-**Pairs.** Up to :data:`DENSE_MAX` agents every pair is formed as ``[N, N]`` arrays (a handful
-of array operations, cheaper than any search at these sizes). Above it only pairs closer than a
-cutoff are formed, found with a k-d tree (``scipy.spatial.cKDTree``), so the cost grows with
-the number of close pairs: linearly in a crowd of bounded density. Both forms hold the same
-value for the same pair (``p_i - p_j`` and ``np.hypot`` of it); sums over neighbours may differ
-in the last bits between the forms, which add in different orders (tests/test_sim_geometry.py
-checks the two agree to 1e-9).
+**Pairs.** Every pair is formed as ``[B, N, N]`` arrays (a handful of array operations,
+cheaper than any search at crowd sizes up to :data:`DENSE_MAX`). Above it (one episode only)
+just the pairs closer than a cutoff are formed, found with a k-d tree
+(``scipy.spatial.cKDTree``), so the cost grows with the number of close pairs: linearly in a
+crowd of bounded density. Both forms hold the same value for the same pair (``p_i - p_j`` and
+``np.hypot`` of it); sums over neighbours may differ in the last bits between the forms, which
+add in different orders (tests/test_sim_geometry.py checks they agree to 1e-9).
 
 **Layout.** Dense pair arrays and wall arrays put the *other* party (neighbour ``j``, wall
-``w``) on the first axis and the agent ``i`` on the second: a sum over neighbours or walls
-then adds whole rows in order, which is both fast and the summation order the simulator's
-trajectory fixtures were recorded with (a sum along a contiguous axis is numpy's pairwise sum).
+``w``) on the axis before the agent ``i``: a sum over neighbours or walls then adds whole rows
+in order, which is both fast and the summation order the simulator's trajectory fixtures were
+recorded with (a sum along a contiguous axis is numpy's pairwise sum, a different order).
 """
 
 from __future__ import annotations
@@ -22,25 +22,23 @@ from dataclasses import dataclass
 import numpy as np
 
 DENSE_MAX = 48
-"""Largest number of agents whose pairs are formed densely."""
+"""Largest number of agents whose pairs are formed densely (above it: one episode at a time)."""
 
 
 @dataclass
 class Pairs:
     """Agent ``i`` relative to agent ``j`` for every (dense) or every close (sparse) pair.
 
-    Dense: ``ox[j, i] = x_i - x_j``, ``oy`` likewise and ``nd[j, i]`` their length (symmetric).
-    Sparse: ``d [P, 2] = p_i - p_j`` and ``nd [P]`` for pairs sorted by ``(i, j)``.
+    Dense: ``ox[b, j, i] = x_i - x_j``, ``oy`` likewise and ``nd[b, j, i]`` their length
+    (symmetric in ``i, j``). Sparse (one episode): ``d [P, 2] = p_i - p_j`` and ``nd [P]`` for
+    pairs sorted by ``(i, j)``, both orders of every pair present.
     """
 
-    n: int
     nd: np.ndarray
-    """``|p_i - p_j|``: dense ``[N, N]`` (symmetric); sparse ``[P]``."""
     ox: np.ndarray | None = None
     oy: np.ndarray | None = None
     d: np.ndarray | None = None
     i: np.ndarray | None = None
-    """Sparse only: agent of each pair; both orders of every pair are present."""
     j: np.ndarray | None = None
     cutoff: float = np.inf
     """Sparse only: every pair with ``nd <= cutoff`` is present (others may be too)."""
@@ -51,33 +49,30 @@ class Pairs:
 
 
 def pair_geometry(pos: np.ndarray, cutoff: float, dense_max: int = DENSE_MAX) -> Pairs:
-    """Pairs of ``pos [N, 2]``: all of them up to ``dense_max`` agents, else those within ``cutoff``."""
-    n = pos.shape[0]
-    if n <= dense_max or not np.isfinite(pos).all():
-        x, y = pos[:, 0], pos[:, 1]
-        ox = x[None, :] - x[:, None]
-        oy = y[None, :] - y[:, None]
-        return Pairs(n, np.hypot(ox, oy), ox, oy)
+    """Pairs of ``pos [B, N, 2]``: all of them, or (one episode above ``dense_max`` agents)
+    those within ``cutoff``."""
+    b, n = pos.shape[:2]
+    if n <= dense_max or b != 1 or not np.isfinite(pos).all():
+        x, y = pos[..., 0], pos[..., 1]
+        ox = x[:, None, :] - x[:, :, None]
+        oy = y[:, None, :] - y[:, :, None]
+        return Pairs(np.hypot(ox, oy), ox, oy)
     from scipy.spatial import cKDTree
 
+    p = pos[0]
     # a hair above the cutoff: the tree's distance and np.hypot may differ in the last bit
-    ab = cKDTree(pos).query_pairs(cutoff * (1 + 1e-9) + 1e-12, output_type="ndarray")
+    ab = cKDTree(p).query_pairs(cutoff * (1 + 1e-9) + 1e-12, output_type="ndarray")
     i = np.concatenate([ab[:, 0], ab[:, 1]])
     j = np.concatenate([ab[:, 1], ab[:, 0]])
     order = np.lexsort((j, i))
     i, j = i[order], j[order]
-    d = pos[i] - pos[j]
-    return Pairs(n, np.hypot(d[:, 0], d[:, 1]), d=d, i=i, j=j, cutoff=float(cutoff))
-
-
-def row_sum(n: int, i: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Per agent ``i``, the sum of a per-pair quantity ``x [P]`` over its pairs, in pair order."""
-    return np.bincount(i, x, minlength=n)
+    d = p[i] - p[j]
+    return Pairs(np.hypot(d[:, 0], d[:, 1]), d=d, i=i, j=j, cutoff=float(cutoff))
 
 
 def k_nearest(pos: np.ndarray, candidates: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """For every agent its ``k`` nearest ``candidates`` (bool ``[N]``) other than itself closer
-    than ``radius``, nearest first, ties by index.
+    """For every agent of ``pos [N, 2]`` its ``k`` nearest ``candidates`` (bool ``[N]``) other
+    than itself closer than ``radius``, nearest first, ties by index.
 
     Returns ``idx [N, k]`` (int) and ``present [N, k]`` (bool; absent slots hold index 0).
     """
@@ -107,23 +102,24 @@ def k_nearest(pos: np.ndarray, candidates: np.ndarray, k: int, radius: float) ->
 
 
 class Walls:
-    """Wall segments ``[W, 4]`` prepared once per episode for :meth:`offsets`."""
+    """Wall segments ``[B, W, 4]`` prepared once per episode for :meth:`offsets`."""
 
     def __init__(self, walls: np.ndarray):
-        self.walls = np.asarray(walls, float).reshape(-1, 4)
-        a, b = self.walls[:, :2], self.walls[:, 2:]
+        w = np.asarray(walls, float)
+        self.walls = w.reshape(w.shape[0], -1, 4) if w.ndim == 3 else w.reshape(1, -1, 4)
+        a, b = self.walls[..., :2], self.walls[..., 2:]
         ab = b - a
-        self.a0, self.a1 = a[:, 0:1], a[:, 1:2]
-        self.ab0, self.ab1 = ab[:, 0:1], ab[:, 1:2]
-        self.l2 = np.maximum(ab[:, 0:1] * ab[:, 0:1] + ab[:, 1:2] * ab[:, 1:2], 1e-12)
+        self.a0, self.a1 = a[..., 0:1], a[..., 1:2]  # [B, W, 1]
+        self.ab0, self.ab1 = ab[..., 0:1], ab[..., 1:2]
+        self.l2 = np.maximum(self.ab0 * self.ab0 + self.ab1 * self.ab1, 1e-12)
 
     def __len__(self) -> int:
-        return len(self.walls)
+        return self.walls.shape[1]
 
     def offsets(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(wx, wy, wn)``, each ``[W, N]``: agent minus its closest point on wall ``w``, and
-        the distance."""
-        x, y = pos[:, 0], pos[:, 1]
+        """``(wx, wy, wn)``, each ``[B, W, N]``: agent minus its closest point on wall ``w``,
+        and the distance."""
+        x, y = pos[:, None, :, 0], pos[:, None, :, 1]
         t = ((x - self.a0) * self.ab0 + (y - self.a1) * self.ab1) / self.l2
         t = np.minimum(np.maximum(t, 0.0), 1.0)
         wx = x - (self.a0 + t * self.ab0)
@@ -137,10 +133,10 @@ class StateGeometry:
 
     pairs: Pairs
     wx: np.ndarray | None = None
-    """``[W, N]`` agent minus closest wall point, x (``None`` without walls)."""
+    """``[B, W, N]`` agent minus closest wall point, x (``None`` without walls)."""
     wy: np.ndarray | None = None
     wn: np.ndarray | None = None
-    """``[W, N]`` distance to each wall."""
+    """``[B, W, N]`` distance to each wall."""
 
 
 def state_geometry(pos: np.ndarray, walls: Walls | None, cutoff: float) -> StateGeometry:

@@ -4,7 +4,8 @@
 with every agent's built-in policy (``sim.behaviours``) unless ``policies[agent]`` gives a
 callable ``obs -> action`` (desired velocity, m/s) for that agent, and records the state every
 ``record_every`` steps. It returns a :class:`Rollout` of numpy arrays; no live simulator object
-leaves this module.
+leaves this module. ``rollout_batch(specs, ...)`` runs many episodes of one shape with the
+built-in policies in lockstep (:class:`sim.world.World`): the same rollouts, bit for bit.
 
 ``robot_attributes`` builds the robot's node attributes in SEAN Together's layout (592 values):
 
@@ -150,16 +151,63 @@ def rollout(env, policies: dict[str, Callable] | None = None, seed: int | None =
         step += 1
         if step % record_every == 0:
             record(step // record_every)
+    return _result(env.spec_now, xy, th, valid, env.behaviour.engaged[0], env.walls,
+                   env.control_rate / record_every, ret, contacts)
+
+
+def _result(spec, xy, th, valid, engaged, walls, rate, ret, contacts) -> Rollout:
     tracks = np.concatenate([xy, th[..., None]], -1)
-    spec = env.spec_now
     goals = np.asarray(spec.goal, float)
-    attrs = robot_attributes(env.walls, tracks[0], goals[0])
+    n = tracks.shape[0]
     return Rollout(
         tracks=tracks, valid=valid, types=["robot"] + ["human"] * (n - 1),
-        modes=np.asarray(spec.modes, np.int64).copy(), engaged=env.behaviour.engaged.copy(),
-        goals=goals, walls=env.walls.copy(), robot_attrs=attrs,
-        rate=env.control_rate / record_every, robot_return=float(ret), contacts=contacts, spec=spec,
+        modes=np.asarray(spec.modes, np.int64).copy(), engaged=np.array(engaged, bool),
+        goals=goals, walls=np.array(walls, float), robot_attrs=robot_attributes(walls, tracks[0], goals[0]),
+        rate=rate, robot_return=float(ret), contacts=int(contacts), spec=spec,
     )
+
+
+def rollout_batch(specs, control_rate: float, max_cycles: int, record_every: int = 1,
+                  params=None, leave_at_goal: bool = True) -> list[Rollout]:
+    """Run episodes of one shape (:func:`sim.world.shape_key`) with the built-in policies, in
+    lockstep; the same rollouts, bit for bit, as one :func:`rollout` each.
+
+    Args:
+        specs: :class:`scenarios.catalogue.EpisodeSpec` list, all of one shape.
+        control_rate: steps per second (must divide 20 Hz).
+        max_cycles: steps of every episode.
+        record_every: record every k-th step (states at steps 0, k, 2k, ...).
+        params, leave_at_goal: as for :class:`sim.env.CrowdEnv`.
+    """
+    from sim.world import World
+
+    world = World(specs, control_rate, params, leave_at_goal)
+    b, n = world.b, world.n
+    n_rec = max_cycles // record_every + 1
+    xy = np.zeros((b, n, n_rec, 2))
+    th = np.zeros((b, n, n_rec))
+    valid = np.zeros((b, n, n_rec), bool)
+
+    def record(k):
+        xy[:, :, k] = world.pos
+        th[:, :, k] = world.heading
+        valid[:, :, k] = world.active
+
+    record(0)
+    ret, contacts = np.zeros(b), np.zeros(b, np.int64)
+    for step in range(1, max_cycles + 1):
+        r, contact = world.advance(world.builtin_actions())
+        ret += r
+        contacts += contact
+        if step % record_every == 0:
+            record(step // record_every)
+    engaged = world.behaviour.engaged
+    rate = float(control_rate) / record_every
+    return [_result(s, xy[k], th[k], valid[k], engaged[k], world.walls[k], rate, ret[k], contacts[k])
+            for k, s in enumerate(specs)]
+
+
+
 
 
 def counterfactual_pair(env_factory: Callable, spec, agent: int, mode: str, seed: int = 0,

@@ -120,16 +120,17 @@ def test_cli_writes_and_reports(tmp_path, capsys):
 def test_interrupt_leaves_no_partial_output(tmp_path, monkeypatch):
     keep = generate(tmp_path / "s.h5", scenarios=FAMS, count=2, seed=0)
     before = keep.read_bytes()
-    real = gen.simulate_window
+    real = gen.simulate_batch
     calls = {"n": 0}
 
     def boom(*a, **k):
         calls["n"] += 1
-        if calls["n"] == 4:
+        if calls["n"] == 2:
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(gen, "simulate_window", boom)
+    monkeypatch.setattr(gen, "simulate_batch", boom)
+    monkeypatch.setattr(gen, "BATCH_WINDOWS", 3)
     with pytest.raises(KeyboardInterrupt):
         generate(tmp_path / "s.h5", scenarios=FAMS, count=10, seed=9)
     with pytest.raises(KeyboardInterrupt):

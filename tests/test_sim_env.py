@@ -11,6 +11,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from scenarios.catalogue import load_catalogue
 from sim.env import CrowdEnv
 from sim.rollout import rollout
+from stars.errors import UserError
 
 
 def make(**kw):
@@ -45,6 +46,8 @@ def test_render(tmp_path):
     count = iter(range(100))
 
     def env_fn(render_mode=None):
+        if render_mode == "human":
+            render_mode = None  # render_test reads the metadata off a "human" env; ours refuses it
         if render_mode == "rerun" and not has_rerun:
             render_mode = None  # the viz extra is optional; rgb_array is always checked
         return parallel_to_aec(make(render_mode=render_mode, rerun_path=str(tmp_path / f"r{next(count)}.rrd")))
@@ -127,3 +130,32 @@ def test_user_policy_replaces_builtin():
     assert np.linalg.norm(free.tracks[0, -1, :2] - free.tracks[0, 0, :2]) > 1.5
     with pytest.raises(KeyError):
         rollout(env, policies={"nobody": lambda o: o})
+
+
+@pytest.mark.parametrize("mode", ["human", "bogus", "RGB_ARRAY"])
+def test_unknown_render_mode_is_refused(mode):
+    with pytest.raises(UserError, match="render_mode"):
+        make(render_mode=mode)
+
+
+def test_agents_missing_from_actions_keep_their_behaviour():
+    """Leaving a pedestrian out of step()'s actions (or giving None) is the same as giving it
+    its built-in action; agents that are given an action take it."""
+    kw = dict(family="frontal_approach", num_pedestrians=2, max_cycles=40)
+    a, b = CrowdEnv(**kw), CrowdEnv(**kw)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    robot_cmd = np.array([0.3, 0.0], np.float32)
+    while a.agents:
+        # a: robot only (ped_0 missing, ped_1 None); b: the built-in actions given explicitly
+        oa = a.step({"robot": robot_cmd, "ped_1": None})
+        v = b.builtin_actions()
+        v[0] = robot_cmd
+        ob = b.step_array(v)
+        for da, db in zip(oa, ob, strict=True):
+            assert da.keys() == db.keys()
+            for k in da:
+                assert np.array_equal(da[k], db[k])
+    # the pedestrians walked (a missing agent no longer stands still); the robot took its command
+    assert np.linalg.norm(a.pos[1] - a.spec_now.pos[1]) > 2.0
+    assert np.allclose(a.vel[0], robot_cmd, atol=0.1)
