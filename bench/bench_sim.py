@@ -230,6 +230,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per engine; the best counts")
     ap.add_argument("--sizes", default="3,10,30,100,300", help="pedestrian counts of the scaling table")
     ap.add_argument("--quick", action="store_true", help="fewer steps, windows and repeats (a smoke run)")
+    ap.add_argument("--only", default="env,scaling,generate", help="parts to run (default all three)")
     ap.add_argument("--json", default=None, help="also write the results here")
     a = ap.parse_args(argv)
     if a.quick:
@@ -238,7 +239,20 @@ def main(argv=None) -> int:
     if _psf() is None:
         print("PySocialForce is not installed (pip install 'stars-socialnav[bench]'); its columns are '-'")
 
+    parts = set(a.only.split(","))
     # 1. env step against PySocialForce and the floor
+    if "env" in parts:
+        _env_table(a, out)
+    if "scaling" in parts:
+        _scaling_table(a, out)
+    if "generate" in parts:
+        _generate_table(a, out)
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+def _env_table(a, out):
     print(f"\n## Env step ({DT} s simulated, best of {a.repeat}, CPU ms per step)\n")
     print("| pedestrians | walls | stars | PySocialForce | pymunk alone | stars vs PySocialForce | stars / floor |")
     print("|---:|---|---:|---:|---:|---:|---:|")
@@ -259,7 +273,8 @@ def main(argv=None) -> int:
         out["ratio_vs_pysocialforce"] = main_row["ratio_vs_pysocialforce"]
     print("\ntargets at 30: >= 10x PySocialForce with walls, >= 2x without, <= 10x the floor; at 3: >= 1x")
 
-    # 2. scaling at constant density
+
+def _scaling_table(a, out):
     sizes = [int(x) for x in a.sizes.split(",")]
     print(f"\n## Scaling at {DENSITY:.3f} pedestrians per m^2 (open room, 4 walls; CPU ms per step)\n")
     print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope |")
@@ -284,7 +299,8 @@ def main(argv=None) -> int:
               f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} |")
     out["scaling"] = scal
 
-    # 3. generation
+
+def _generate_table(a, out):
     print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
     print("| mix | workers | wall s | windows/s | windows per CPU-second | speed-up |")
     print("|---|---:|---:|---:|---:|---:|")
@@ -299,9 +315,6 @@ def main(argv=None) -> int:
                   f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
     print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers")
     out["generate"] = dict(gen["default"]["1"], crowded=gen["crowded"], default=gen["default"])
-    if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=1))
-    return 0
 
 
 if __name__ == "__main__":

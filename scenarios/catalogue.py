@@ -35,6 +35,12 @@ ROBOT_MAX_ACCEL = 1.5
 PED_MAX_ACCEL = 2.5
 SAME_DIRECTION_MODES = ("follow", "overtake")
 """Modes that need the pedestrian to travel the robot's way, starting behind it."""
+MAX_START_DENSITY = 1.0
+"""Most pedestrians per square metre a group's start region may hold (its largest count over
+the region's area; groups of at most one pedestrian are exempt). At 1 per m^2 (a dense crowd)
+the sampler still places everyone apart and contacts stay within centimetres; denser starts
+begin overlapped (tens of centimetres) and a packed box pushes bodies through walls (measured
+in docs/simulator.md)."""
 
 _TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians"}
 _WINDOW_KEYS = {"length", "rate"}
@@ -434,6 +440,7 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     focus = g.get("focus", True)
     if not isinstance(focus, bool):
         _fail(where, f"{key}.focus", f"expected true or false, got {focus!r}")
+    _check_density(where, key, count[1], start)
     for part, reg in (("start", start), ("goal", goal)):
         pts = reg.corners(robot_start=r_start, robot_dir=r_dir)
         if len(pts) and not layout.inside(pts).all():
@@ -442,6 +449,28 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
                   f"space (point {np.round(bad, 2).tolist()})")
     return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
                      via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")))
+
+
+def start_area(region: Region) -> float | None:
+    """Area (m^2) of a start region (``None`` for a kind without a fixed area)."""
+    v = region.values
+    if region.kind in ("rect", "robot_relative"):
+        return (v[1] - v[0]) * (v[3] - v[2])
+    if region.kind == "ring":
+        share = min(abs(region.angles[1] - region.angles[0]), 360.0) / 360.0
+        return share * math.pi * (v[1] ** 2 - v[0] ** 2)
+    return None
+
+
+def _check_density(where: str, key: str, most: float, start: Region):
+    """A group's largest count over its start region's area is at most ``MAX_START_DENSITY``."""
+    area = start_area(start)
+    if most <= 1 or area is None:
+        return
+    if area <= 0 or most / area > MAX_START_DENSITY:
+        dens = "a region of no area" if area <= 0 else f"{most / area:.2f} per m^2"
+        _fail(where, f"{key}.count", f"up to {int(most)} pedestrians in a start region of {area:.2f} m^2 "
+              f"({dens}); at most {MAX_START_DENSITY:g} per m^2 (enlarge {key}.start or lower the count)")
 
 
 def parse_family(data: dict, where: str, default_name: str = "") -> Family:

@@ -30,96 +30,15 @@ step whatever the modes, so a counterfactual that switches one mode keeps every 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from sim.geometry import StateGeometry, Walls, state_geometry
+from sim.params import BehaviourParams
 from stars.vocab import ACTIONS
 
 AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
                                                 ("avoid", "follow", "not_consider", "overtake", "yield"))
-
-
-@dataclass(frozen=True)
-class BehaviourParams:
-    """Constants of the walker and the modes (metres, seconds, m/s)."""
-
-    agent_strength: float = 1.0
-    """Peak social repulsion between agents (velocity units at contact)."""
-    agent_range: float = 0.35
-    """Decay length of the agent repulsion."""
-    anisotropy: float = 0.35
-    """Weight of agents behind (1 = isotropic)."""
-    agent_cutoff: float = 3.0
-    """Neighbours farther than this (centre distance) are ignored."""
-    pass_right: float = 0.4
-    """Sideways share of the repulsion from agents ahead (breaks head-on deadlocks)."""
-    wall_strength: float = 1.2
-    wall_range: float = 0.18
-    arrive: float = 0.6
-    """Distance over which an agent slows down at its goal."""
-    waypoint_reach: float = 0.8
-    """A via point counts as passed within this distance, once the agent is past it."""
-    avoid_lookahead: float = 7.0
-    """How far ahead along its heading the robot's expected path is considered."""
-    reaction_time: float = 1.0
-    """Avoid and yield react to the robot only after this long into the episode (a pedestrian
-    first walks as it was walking; the motion before the reaction is its reference)."""
-    avoid_trigger: float = 4.5
-    """Robot distance at which an avoiding pedestrian starts to step aside."""
-    avoid_corridor: float = 1.75
-    """Half-width of the robot's expected path that triggers avoid."""
-    avoid_clearance: float = 2.2
-    """Lateral distance from the robot's heading line that an avoiding pedestrian moves to."""
-    avoid_behind: float = 2.0
-    """Gap behind the robot that a crossing, avoiding pedestrian aims for."""
-    avoid_pass_behind: bool = True
-    """Whether an avoider whose route crosses the robot's path passes behind the robot."""
-    avoid_cross_cos: float = 0.5
-    """Its goal direction must point across the path by more than this (cosine to the normal)."""
-    avoid_cross_lateral: float = 0.6
-    """Share of its speed a crossing avoider at least puts into stepping off the path."""
-    avoid_min_step: float = 1.3
-    """Smallest sideways step (m) of an avoiding pedestrian, from where it noticed the robot."""
-    avoid_gain: float = 1.5
-    avoid_max_lateral: float = 1.0
-    robot_repulsion_avoid: float = 2.0
-    """Factor on the robot's repulsion for avoiding pedestrians."""
-    yield_trigger: float = 4.0
-    """Robot distance at which a yielding pedestrian slows down."""
-    yield_speed: float = 0.06
-    """Fraction of its preferred speed a yielding pedestrian keeps."""
-    yield_release: float = 0.8
-    """The robot counts as passed once this far behind the pedestrian along the robot's heading."""
-    yield_timeout: float = 5.0
-    follow_gap: float = 1.3
-    """Free gap kept behind the robot (surface to surface)."""
-    follow_gain: float = 0.9
-    follow_engage: float = 6.0
-    overtake_lane: float = 0.75
-    """Free lateral gap beside the robot on the passing lane."""
-    overtake_ahead: float = 2.0
-    """How far ahead (beyond both radii) before cutting back."""
-    overtake_done: float = 3.0
-    overtake_margin: float = 0.8
-    """An overtaker walks at least this much faster than the robot while passing."""
-    overtake_lateral_gain: float = 1.2
-    overtake_max_lateral: float = 0.8
-    robot_heading_tau: float = 0.8
-    """Time constant (s) of the robot heading as pedestrians perceive it."""
-    robot_strength: float = 0.8
-    robot_horizon: float = 1.0
-    """Look-ahead (s) of the robot's avoidance (constant-velocity prediction)."""
-    robot_max_turn: float = 0.9
-    """Largest angle (rad) between the robot's command and its goal bearing."""
-    robot_range: float = 0.4
-    hesitation_time: float = 0.6
-    jerk_memory: float = 0.7
-    min_expressed: float = 1.5
-    """Seconds a mode's controller must act before the mode counts as expressed (``engaged``)."""
-    ped_noise: float = 0.04
-    """Standard deviation (m/s) of the pedestrians' correlated velocity noise."""
+__all__ = ["BehaviourParams", "CrowdBehaviour"]
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -246,7 +165,8 @@ class CrowdBehaviour:
         return self._walker(pos, vel, target, active, ignore_robot, robot_gain, final, geom)[0]
 
     def _walker(self, pos, vel, target, active, ignore_robot, robot_gain, final, geom):
-        """``(v, v0, f_wall)``: the command, its goal term and its wall term."""
+        """``(v, v0, f_wall, (e, dist, slow))``: the command, its goal term, its wall term and
+        the goal direction, distance and arrival slow-down it was built from."""
         p = self.p
         tg = target - pos
         dist = _norm(tg)
@@ -276,7 +196,7 @@ class CrowdBehaviour:
             f_wall[..., 0] = (wm * geom.wx / inv).sum(1)  # wall rows in order
             f_wall[..., 1] = (wm * geom.wy / inv).sum(1)
             f += f_wall
-        return v0 + f, v0, f_wall
+        return v0 + f, v0, f_wall, (e, dist, slow)
 
     def _social_dense(self, pairs, heading, active, pair_ok_t, robot_gain):
         """Agent repulsion over all pairs, laid out ``[b, j, i]`` (neighbour rows, agent columns)."""
@@ -350,9 +270,13 @@ class CrowdBehaviour:
         r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
         # swerve does not redefine "behind" and "ahead"
-        with np.errstate(divide="ignore", invalid="ignore"):
-            now = np.where((r_speed > 0.15)[:, None], rv / r_speed[:, None],
-                           np.stack([np.cos(heading[:, 0]), np.sin(heading[:, 0])], -1))
+        moving = r_speed > 0.15
+        if moving.all():
+            now = rv / r_speed[:, None]
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                now = np.where(moving[:, None], rv / r_speed[:, None],
+                               np.stack([np.cos(heading[:, 0]), np.sin(heading[:, 0])], -1))
         if self.robot_dir is None:
             self.robot_dir = now
         else:
@@ -375,8 +299,8 @@ class CrowdBehaviour:
 
         if final is None:
             final = self._ones
-        v, v0, f_wall = self._walker(pos, vel, target, active, None, self._gain, final, geom)
-        v[:, 0] = self._robot(pos, vel, target, active, noise, uniform, final[:, 0], f_wall,
+        v, v0, f_wall, goal = self._walker(pos, vel, target, active, None, self._gain, final, geom)
+        v[:, 0] = self._robot(pos, vel, active, noise, uniform, goal, f_wall,
                               pairs.nd[:, 0, 1:] if pairs.dense else None)
         if self._has[AVOID]:
             v = self._avoid(v, pos, target, active & robot_on, rp, rh, rn, along, lat, dist)
@@ -487,17 +411,18 @@ class CrowdBehaviour:
         v_o = fwd[..., None] * rh[:, None, :] + lat_v[..., None] * rn[:, None, :] + v_social
         return np.where((sel & (self.phase < 2))[..., None], v_o, v)
 
-    def _robot(self, pos, vel, target, active, noise, uniform, final: np.ndarray,
-               f_wall: np.ndarray | None = None, nd_now: np.ndarray | None = None) -> np.ndarray:
+    def _robot(self, pos, vel, active, noise, uniform, goal, f_wall: np.ndarray | None = None,
+               nd_now: np.ndarray | None = None) -> np.ndarray:
         """The robot's goal-seeking command ``[B, 2]`` with clearance, hesitation and jerkiness.
 
-        ``final [B]``: its target is its goal; ``f_wall``: the walker's wall term
-        ``[B, N, 2]`` (``None`` without walls); ``nd_now [B, N - 1]``: the robot's current
-        distances to the pedestrians, if the caller has them.
+        ``goal``: the walker's ``(e, dist, slow)`` (goal direction, distance, arrival slow-down;
+        the robot's are its row 0); ``f_wall``: the walker's wall term ``[B, N, 2]`` (``None``
+        without walls); ``nd_now [B, N - 1]``: the robot's current distances to the
+        pedestrians, if the caller has them.
         """
         p = self.p
-        e, dg = _unit(target[:, 0] - pos[:, 0])
-        v = e * self.speed[:, :1] * np.where(final, np.minimum(1.0, dg / p.arrive), 1.0)[:, None]
+        e = goal[0][:, 0]
+        v = e * self.speed[:, :1] * goal[2][:, :1]
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
         ahead = pos + vel * p.robot_horizon

@@ -259,17 +259,15 @@ class CrowdEnv(ParallelEnv):
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
         n, k, m = len(self.possible_agents), self.k, self.m
         pos, vel, active = self.pos, self.vel, self.active
-        c, s = np.cos(self.heading), np.sin(self.heading)
-        out = self._obs_const.copy()
-        g = self.world.target[0] - pos
-        out[:, 0] = c * g[:, 0] + s * g[:, 1]
-        out[:, 1] = c * g[:, 1] - s * g[:, 0]
-        out[:, 2] = c * vel[:, 0] + s * vel[:, 1]
-        out[:, 3] = c * vel[:, 1] - s * vel[:, 0]
         geom = self.world.geometry()
         pairs = geom.pairs
         kk = min(k, n - 1)
-        cc, ss = c[:, None], s[:, None]
+        mm = min(m, 0 if geom.wn is None else geom.wn.shape[1])
+        # every vector an agent sees, in the world frame: goal, own velocity, neighbours'
+        # offsets and relative velocities, closest wall points; then one rotation into its frame
+        vec = np.empty((n, 2 + 2 * kk + mm, 2))
+        vec[:, 0] = self.world.target[0] - pos
+        vec[:, 1] = vel
         if kk > 0:
             if pairs.dense:
                 nd = pairs.nd[0]
@@ -280,25 +278,33 @@ class CrowdEnv(ParallelEnv):
                 present = ok[self._rows[:, None], idx]
             else:
                 idx, present = k_nearest(pos, active, kk, OBS_RANGE)
-            pv = np.concatenate([pos, vel], 1)
-            rel = pv[idx] - pv[:, None, :]  # [N, k, (dx, dy, dvx, dvy)]
+            vec[:, 2:2 + kk] = pos[idx] - pos[:, None, :]
+            vec[:, 2 + kk:2 + 2 * kk] = vel[idx] - vel[:, None, :]
+        if mm > 0:
+            wn = geom.wn[0]
+            widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
+            cols = self._rows[None, :]
+            near = (wn[widx, cols] < OBS_RANGE).T
+            vec[:, 2 + 2 * kk:, 0] = -geom.wx[0][widx, cols].T  # closest point minus agent
+            vec[:, 2 + 2 * kk:, 1] = -geom.wy[0][widx, cols].T
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        rot_t = np.empty((n, 2, 2))  # transposed rotation by -heading: v_body = v @ rot_t
+        rot_t[:, 0, 0] = rot_t[:, 1, 1] = c
+        rot_t[:, 0, 1], rot_t[:, 1, 0] = -s, s
+        body = vec @ rot_t
+        out = self._obs_const.copy()
+        out[:, 0:4] = body[:, :2].reshape(n, 4)
+        if kk > 0:
             block = np.empty((n, kk, 6))
-            block[..., 0:4:2] = cc[..., None] * rel[..., 0::2] + ss[..., None] * rel[..., 1::2]
-            block[..., 1:4:2] = cc[..., None] * rel[..., 1::2] - ss[..., None] * rel[..., 0::2]
+            block[..., 0:2] = body[:, 2:2 + kk]
+            block[..., 2:4] = body[:, 2 + kk:2 + 2 * kk]
             block[..., 4] = idx == 0
             block[..., 5] = 1.0
             block *= present[..., None]
             out[:, 6:6 + 6 * kk] = block.reshape(n, -1)
-        if geom.wn is not None and m > 0:
-            wn, wx, wy = geom.wn[0], geom.wx[0], geom.wy[0]
-            mm = min(m, wn.shape[0])
-            widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
-            cols = self._rows[None, :]
-            near = (wn[widx, cols] < OBS_RANGE).T
-            qx, qy = -wx[widx, cols].T, -wy[widx, cols].T  # closest point minus agent
+        if mm > 0:
             wb = np.empty((n, mm, 3))
-            wb[..., 0] = cc * qx + ss * qy
-            wb[..., 1] = cc * qy - ss * qx
+            wb[..., 0:2] = body[:, 2 + 2 * kk:]
             wb[..., 2] = 1.0
             wb *= near[..., None]
             off = 6 + 6 * k

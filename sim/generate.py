@@ -31,25 +31,33 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.catalogue import PHYSICS_RATE, check_rate, focus_weights, load_catalogue, select
+from scenarios.catalogue import focus_weights, load_catalogue, select
+from sim.windows import (
+    DEFAULT_RATE,
+    DEFAULT_WINDOW,
+    control_setup,
+    focus_table,
+    label_agreement,
+    sample_episode,
+    simulate_batch,
+    simulate_window,
+    to_scenario,
+)
 from stars.errors import UserError
 from stars.io import write_json_atomic
-from stars.vocab import (
-    ACTIONS,
-    BINARY,
-    NODE_LABEL_CAUSE,
-    NODE_LABEL_OBSERVED,
-    ROBOT_LABELS,
-)
+from stars.vocab import ACTIONS, BINARY, NODE_LABEL_CAUSE, NODE_LABEL_OBSERVED, ROBOT_LABELS
 
-DEFAULT_RATE = 5.0
-DEFAULT_WINDOW = 8.0
+__all__ = [  # the window helpers live in sim.windows; importable from here as before
+    "DEFAULT_RATE", "DEFAULT_WINDOW", "GenerateConfig", "GenerateResult", "Summary", "WindowSettings",
+    "control_setup", "focus_table", "generate_store", "label_agreement", "parse_label_mix",
+    "sample_episode", "simulate_batch", "simulate_window", "to_scenario",
+]
+
 DEFAULT_COUNT = 1000
 BATCH_WINDOWS = 64
 """Windows handed out together; those of one shape among them are simulated in lockstep."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
-NOT_CONSIDER = ACTIONS.index("not_consider")
 
 
 @dataclass(frozen=True)
@@ -157,87 +165,6 @@ def parse_label_mix(text: str | dict | None) -> tuple[tuple[str, float], ...] | 
     if sum(out.values()) <= 0:
         raise UserError("--label-mix: needs a positive weight")
     return tuple((m, out.get(m, 0.0)) for m in ACTIONS)
-
-
-def control_setup(rate: float, window: float) -> tuple[float, int, int, int]:
-    """``(control_rate, record_every, steps T, max_cycles)`` for a recording rate and window."""
-    rate = check_rate(rate, "--rate")
-    if not (math.isfinite(window) and window > 0):
-        raise UserError(f"--window: expected a positive number of seconds, got {window}")
-    t = window * rate
-    if abs(t - round(t)) > 1e-6 or round(t) < 2:
-        raise UserError(f"--window: {window} s at {rate} Hz is not a whole number (>= 2) of steps")
-    control = 10.0 if abs(10.0 / rate - round(10.0 / rate)) < 1e-9 and rate <= 10 else PHYSICS_RATE
-    every = int(round(control / rate))
-    steps = int(round(t))
-    return control, every, steps, (steps - 1) * every
-
-
-def focus_table(families) -> dict[str, list[int]]:
-    """Intent -> indices of the families whose focus groups can take it."""
-    return {m: [k for k, f in enumerate(families) if any(g.focus and g.modes.get(m, 0) > 0 for g in f.groups)]
-            for m in ACTIONS}
-
-
-def simulate_window(family, rng: np.random.Generator, rate: float = DEFAULT_RATE,
-                    window: float = DEFAULT_WINDOW, focus: str | None = None,
-                    mode_weights: dict | None = None, params=None):
-    """Sample one episode of ``family`` from ``rng`` and roll it out; returns a ``Rollout``."""
-    spec = sample_episode(family, rng, focus, mode_weights)
-    return simulate_batch([spec], rate, window, params)[0]
-
-
-def sample_episode(family, rng: np.random.Generator, focus: str | None = None,
-                   mode_weights: dict | None = None):
-    """The episode of one window: ``family.sample`` and then the rollout's own seed draw (kept so
-    that the draws after it, such as label noise, stay where they were)."""
-    spec = family.sample(rng, focus=focus, mode_weights=mode_weights)
-    rng.integers(2**31 - 1)
-    return spec
-
-
-def simulate_batch(specs, rate: float = DEFAULT_RATE, window: float = DEFAULT_WINDOW, params=None):
-    """Roll out episodes with the built-in policies, those of one shape in lockstep; returns
-    their ``Rollout`` in the order given (each the same, bit for bit, as alone)."""
-    from sim.rollout import rollout_batch
-    from sim.world import shape_key
-
-    control, every, _, cycles = control_setup(rate, window)
-    groups: dict[tuple, list[int]] = {}
-    for k, s in enumerate(specs):
-        groups.setdefault(shape_key(s), []).append(k)
-    out = [None] * len(specs)
-    for idx in groups.values():
-        for k, ro in zip(idx, rollout_batch([specs[k] for k in idx], control, cycles, every, params), strict=True):
-            out[k] = ro
-    return out
-
-
-def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = None,
-                robot_label_noise: float = 0.0):
-    """A :class:`stars.record.Scenario` with cause, observed and robot labels from a rollout."""
-    from sim.rollout import ROBOT_ATTR_DIM
-    from stars.labels import label_actions, robot_labels
-    from stars.record import Scenario
-
-    n = ro.tracks.shape[0]
-    tau = np.ones(n, np.int64)
-    tau[0] = 0
-    attrs = np.zeros((n, ROBOT_ATTR_DIM), np.float32)
-    attrs[0] = ro.robot_attrs
-    cause = np.where(ro.engaged, ro.modes, NOT_CONSIDER)
-    cause[0] = -1
-    observed = label_actions(ro.tracks, ro.valid, 0, ro.rate)
-    cause = np.where(observed >= 0, cause, -1)  # unlabelled (barely observed) pedestrians: none
-    # The robot's route (via points, then goal): progress toward a via point counts as intent.
-    route = ro.spec.waypoints[0] if ro.spec is not None else ro.goals[0]
-    graph = robot_labels(ro.tracks, ro.valid, 0, ro.rate, goal=route,
-                         noise=robot_label_noise, rng=rng if robot_label_noise > 0 else None)
-    meta = dict(meta, assigned=[int(m) for m in ro.modes], engaged=[bool(e) for e in ro.engaged],
-                contacts=int(ro.contacts))
-    return Scenario(tau=tau, tracks=ro.tracks, valid=ro.valid, node_attrs=attrs,
-                    node_labels={NODE_LABEL_CAUSE: cause, NODE_LABEL_OBSERVED: observed},
-                    graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=0.0, meta=meta)
 
 
 def dataset_info(cfg: WindowSettings):
@@ -581,20 +508,3 @@ def run(args) -> int:
     print(res.summary.text())
     print(f"wrote {res.path} ({res.summary.windows} windows) and {res.summary_path}", file=sys.stdout)
     return 0
-
-
-def label_agreement(family, windows: int = 10, seed: int = 0, rate: float = DEFAULT_RATE,
-                    window: float = DEFAULT_WINDOW) -> np.ndarray:
-    """Confusion matrix ``[5, 5]`` (rows cause, columns observed) of ``family`` on its own mixture.
-
-    The family's canonical settings: its mode mixture, ``windows`` windows from
-    ``SeedSequence([seed, i])``; unlabelled pedestrians are left out.
-    """
-    cm = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
-    for i in range(windows):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
-        sc = to_scenario(simulate_window(family, rng, rate, window), f"{family.name}/{i}", {})
-        c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
-        ok = (c >= 0) & (o >= 0)
-        np.add.at(cm, (c[ok], o[ok]), 1)
-    return cm

@@ -48,10 +48,11 @@ class Pairs:
         return self.i is None
 
 
-def pair_geometry(pos: np.ndarray, cutoff: float, dense_max: int = DENSE_MAX) -> Pairs:
-    """Pairs of ``pos [B, N, 2]``: all of them, or (one episode above ``dense_max`` agents)
-    those within ``cutoff``."""
+def pair_geometry(pos: np.ndarray, cutoff: float, dense_max: int | None = None) -> Pairs:
+    """Pairs of ``pos [B, N, 2]``: all of them, or (one episode above ``dense_max`` agents,
+    default :data:`DENSE_MAX`) those within ``cutoff``."""
     b, n = pos.shape[:2]
+    dense_max = DENSE_MAX if dense_max is None else dense_max
     if n <= dense_max or b != 1 or not np.isfinite(pos).all():
         x, y = pos[..., 0], pos[..., 1]
         ox = x[:, None, :] - x[:, :, None]
