@@ -206,27 +206,29 @@ def _fmt(x, spec=".3f"):
     return "-" if x is None else format(x, spec)
 
 
-def bench_generate(scenarios: str | None, count: int, workers: int) -> dict:
+def bench_generate(scenarios: str | None, count: int, workers: int, mix: str = "balanced") -> dict:
     from sim.generate import GenerateConfig, generate_store
 
     with tempfile.TemporaryDirectory() as d:
         generate_store(GenerateConfig(out=Path(d) / "w.h5", scenarios=scenarios, count=2 * workers, seed=99,
-                                      workers=workers, progress=False, summary_file=False))  # warm
+                                      workers=workers, label_mix=mix, progress=False, summary_file=False))  # warm
         c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0, p0 = time.perf_counter(), time.process_time()
-        generate_store(GenerateConfig(out=Path(d) / "g.h5", scenarios=scenarios, count=count, seed=0,
-                                      workers=workers, progress=False, summary_file=False))
+        res = generate_store(GenerateConfig(out=Path(d) / "g.h5", scenarios=scenarios, count=count, seed=0,
+                                            workers=workers, label_mix=mix, progress=False, summary_file=False))
         wall, cpu = time.perf_counter() - t0, time.process_time() - p0
         c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu += (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
     return {"windows": count, "workers": workers, "seconds": wall, "cpu_seconds": cpu,
-            "windows_per_s": count / wall, "windows_per_cpu_s": count / cpu}
+            "windows_per_s": count / wall, "windows_per_cpu_s": count / cpu,
+            "families": res.summary.families,
+            "median_agents": res.summary.to_dict()["agents_per_window"]["median"]}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=4 * WINDOW_STEPS, help="env steps per run (default 312)")
-    ap.add_argument("--windows", type=int, default=120, help="windows per generation run (default 120)")
+    ap.add_argument("--windows", type=int, default=480, help="windows per generation run (default 480)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per engine; the best counts")
     ap.add_argument("--sizes", default="3,10,30,100,300", help="pedestrian counts of the scaling table")
     ap.add_argument("--quick", action="store_true", help="fewer steps, windows and repeats (a smoke run)")
@@ -302,17 +304,19 @@ def _scaling_table(a, out):
 
 def _generate_table(a, out):
     print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
-    print("| mix | workers | wall s | windows/s | windows per CPU-second | speed-up |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| scenarios | label mix | median agents | workers | wall s | windows/s | windows per CPU-second | speed-up |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
     gen = {}
-    for name, sc in (("crowded", CROWDED), ("default", None)):
-        one = bench_generate(sc, a.windows, 1)
-        two = bench_generate(sc, a.windows, 2)
+    for name, sc, mix in (("crowded", CROWDED, "balanced"), ("crowded_natural", CROWDED, "natural"),
+                          ("crowd_navigation", "crowd_navigation", "natural"), ("default", None, "balanced")):
+        one = bench_generate(sc, a.windows, 1, mix)
+        two = bench_generate(sc, a.windows, 2, mix)
         two["speedup"] = one["seconds"] / two["seconds"]
         gen[name] = {"1": one, "2": two}
+        label = "all 12" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
         for g in (one, two):
-            print(f"| {name} | {g['workers']} | {g['seconds']:.1f} | {g['windows_per_s']:.1f} | "
-                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
+            print(f"| {label} | {mix} | {g['median_agents']:g} | {g['workers']} | {g['seconds']:.1f} | "
+                  f"{g['windows_per_s']:.1f} | {g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
     print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers")
     out["generate"] = dict(gen["default"]["1"], crowded=gen["crowded"], default=gen["default"])
 

@@ -47,7 +47,7 @@ def dense_family():
 
     d = tomllib.loads((FAMILIES_DIR / "frontal_approach.toml").read_text())
     rect = [2.0, 8.0, -1.4, 1.4]
-    count = int(MAX_START_DENSITY * (rect[1] - rect[0]) * (rect[3] - rect[2]))
+    count = int(MAX_START_DENSITY * (rect[1] - rect[0]) * (rect[3] - rect[2])) + 1
     d["pedestrians"] = [dict(d["pedestrians"][0], count=[count, count], start={"rect": rect})]
     return parse_family(d, "soak: corridor at the density cap", "corridor_at_density_cap")
 

@@ -36,11 +36,11 @@ PED_MAX_ACCEL = 2.5
 SAME_DIRECTION_MODES = ("follow", "overtake")
 """Modes that need the pedestrian to travel the robot's way, starting behind it."""
 MAX_START_DENSITY = 1.0
-"""Most pedestrians per square metre a group's start region may hold (its largest count over
-the region's area; groups of at most one pedestrian are exempt). At 1 per m^2 (a dense crowd)
-the sampler still places everyone apart and contacts stay within centimetres; denser starts
-begin overlapped (tens of centimetres) and a packed box pushes bodies through walls (measured
-in docs/simulator.md)."""
+"""Most pedestrians per square metre a group's start region may hold, counting those beyond
+the first (``(count_max - 1) / area``: one pedestrian needs no room, each further one 1 m^2).
+At this density the sampler still places everyone apart and contacts stay within centimetres;
+denser starts begin overlapped (tens of centimetres) and a packed box pushes bodies through
+walls (measured in docs/simulator.md)."""
 
 _TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians"}
 _WINDOW_KEYS = {"length", "rate"}
@@ -462,15 +462,26 @@ def start_area(region: Region) -> float | None:
     return None
 
 
+def start_density(most: float, region: Region) -> float | None:
+    """Pedestrians beyond the first per m^2 of ``region`` (``inf`` for several on no area;
+    ``None`` for a region kind without a fixed area)."""
+    area = start_area(region)
+    if area is None:
+        return None
+    extra = max(most - 1, 0)
+    if extra == 0:
+        return 0.0
+    return math.inf if area <= 0 else extra / area
+
+
 def _check_density(where: str, key: str, most: float, start: Region):
-    """A group's largest count over its start region's area is at most ``MAX_START_DENSITY``."""
-    area = start_area(start)
-    if most <= 1 or area is None:
-        return
-    if area <= 0 or most / area > MAX_START_DENSITY:
-        dens = "a region of no area" if area <= 0 else f"{most / area:.2f} per m^2"
+    """A group's start region holds at most ``MAX_START_DENSITY`` pedestrians per m^2 (beyond the first)."""
+    dens = start_density(most, start)
+    if dens is not None and dens > MAX_START_DENSITY:
+        area = start_area(start)
+        what = "a region of no area" if area <= 0 else f"{dens:.2f} per m^2 beyond the first"
         _fail(where, f"{key}.count", f"up to {int(most)} pedestrians in a start region of {area:.2f} m^2 "
-              f"({dens}); at most {MAX_START_DENSITY:g} per m^2 (enlarge {key}.start or lower the count)")
+              f"({what}); at most {MAX_START_DENSITY:g} per m^2 (enlarge {key}.start or lower the count)")
 
 
 def parse_family(data: dict, where: str, default_name: str = "") -> Family:

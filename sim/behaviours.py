@@ -39,6 +39,8 @@ from stars.vocab import ACTIONS
 AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
                                                 ("avoid", "follow", "not_consider", "overtake", "yield"))
 __all__ = ["BehaviourParams", "CrowdBehaviour"]
+_LEFT = np.array([-1.0, 1.0])
+"""``v[::-1] * _LEFT`` is ``v`` turned 90 degrees left (exactly: a swap and a sign)."""
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -284,7 +286,7 @@ class CrowdBehaviour:
             d = (1 - a) * self.robot_dir + a * now
             self.robot_dir = d / np.maximum(np.sqrt(_bdot(d, d)), 1e-9)[:, None]
         rh = self.robot_dir
-        rn = np.stack([-rh[:, 1], rh[:, 0]], -1)
+        rn = rh[:, ::-1] * _LEFT  # (-y, x): the left normal
         rel = pos - rp[:, None, :]
         along = _bmv(rel, rh)
         lat = _bmv(rel, rn)
@@ -407,7 +409,8 @@ class CrowdBehaviour:
         lane = self.side * self._over_lane
         lat_target = np.where(self.phase == 0, lane, self.lat0)
         fwd = np.maximum(self.speed, (r_speed + p.overtake_margin)[:, None])
-        lat_v = np.clip(p.overtake_lateral_gain * (lat_target - lat), -p.overtake_max_lateral, p.overtake_max_lateral)
+        lat_v = np.minimum(np.maximum(p.overtake_lateral_gain * (lat_target - lat), -p.overtake_max_lateral),
+                           p.overtake_max_lateral)
         v_o = fwd[..., None] * rh[:, None, :] + lat_v[..., None] * rn[:, None, :] + v_social
         return np.where((sel & (self.phase < 2))[..., None], v_o, v)
 
@@ -438,13 +441,13 @@ class CrowdBehaviour:
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[:, 1:] * (nd < 4.0)
         v = v + (mag[..., None] * n_ij).sum(1)
-        right = np.stack([e[:, 1], -e[:, 0]], -1)
+        left = e[:, ::-1] * _LEFT
+        right = -left
         v = v + (p.pass_right * (mag * np.maximum(cos_phi, 0)).sum(-1))[:, None] * right
         if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
             v = v + f_wall[:, 0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
         # more than robot_max_turn off the goal bearing (a planner's heading limit)
-        left = np.stack([-e[:, 1], e[:, 0]], -1)
         fwd = _bdot(v, e)
         side = _bdot(v, left)
         ahead_fwd = np.maximum(fwd, 0.0)

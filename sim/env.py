@@ -309,7 +309,7 @@ class CrowdEnv(ParallelEnv):
             wb *= near[..., None]
             off = 6 + 6 * k
             out[:, off:off + 3 * mm] = wb.reshape(n, -1)
-        np.clip(out, self._obs_lo, self._obs_hi, out=out)
+        np.minimum(np.maximum(out, self._obs_lo, out=out), self._obs_hi, out=out)
         return out.astype(np.float32)
 
     def state(self) -> np.ndarray:

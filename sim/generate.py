@@ -54,8 +54,11 @@ __all__ = [  # the window helpers live in sim.windows; importable from here as b
 ]
 
 DEFAULT_COUNT = 1000
-BATCH_WINDOWS = 64
-"""Windows handed out together; those of one shape among them are simulated in lockstep."""
+BATCH_WINDOWS = 256
+MIN_BATCH_WINDOWS = 128
+"""Windows handed out together; those of one shape among them are simulated in lockstep
+(with several workers, batches of down to ``MIN_BATCH_WINDOWS`` keep the parent writing while
+they compute)."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
 
@@ -260,9 +263,11 @@ class Summary:
         self.graph = {k: [0, 0] for k in ROBOT_LABELS}
         self.windows = 0
         self.dropped = 0
+        self.agents: list[int] = []
 
     def add(self, sc):
         self.windows += 1
+        self.agents.append(int(sc.tracks.shape[0]))
         fam = sc.meta["family"]
         self.families[fam] = self.families.get(fam, 0) + 1
         c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
@@ -284,6 +289,8 @@ class Summary:
             "agreement": float(np.trace(cm) / max(cm.sum(), 1)),
             "confusion_rows_cause_cols_observed": cm.tolist(),
             "robot_labels_low_high": self.graph,
+            "agents_per_window": ({"min": min(self.agents), "median": float(np.median(self.agents)),
+                                   "max": max(self.agents)} if self.agents else None),
         }
 
     def text(self) -> str:
@@ -398,17 +405,22 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
                 summary.add(sc)
                 yield sc
 
-    # windows go out in batches (simulated in lockstep), a few per worker for balance
-    size = max(1, min(BATCH_WINDOWS, -(-(b - a) // (4 * workers)) if workers > 1 else BATCH_WINDOWS))
+    # windows go out in batches (those of one shape are simulated in lockstep); with several
+    # workers, a few batches each, so that the parent writes while they compute
+    if workers == 1:
+        size = BATCH_WINDOWS
+    else:
+        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-(b - a) // (2 * workers))))
     chunks = [list(range(k, min(k + size, b))) for k in range(a, b, size)]
     pool = None
     try:
         if workers > 1:
             import multiprocessing as mp
 
+            worker._families = fams  # loaded already: forked workers inherit them
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(),))
-            results = pool.imap(worker.batch, chunks)
+            pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(), worker))
+            results = pool.imap(_run_batch, chunks)
         else:
             results = map(worker.batch, chunks)
         path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
@@ -427,11 +439,17 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
                           index_range=(a, b), workers=workers)
 
 
-def _worker_init(parent: int):
-    """A worker leaves Ctrl-C to the parent (which stops it and discards the partial file) and
-    dies with the parent, however the parent ends."""
+_PROCESS_WORKER: _Worker | None = None
+"""The window maker of a worker process (set once, when the process starts)."""
+
+
+def _worker_init(parent: int, worker: _Worker):
+    """A worker leaves Ctrl-C to the parent (which stops it and discards the partial file),
+    dies with the parent, however the parent ends, and keeps one window maker."""
     import signal
 
+    global _PROCESS_WORKER
+    _PROCESS_WORKER = worker
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         import ctypes
@@ -443,6 +461,10 @@ def _worker_init(parent: int):
             pass
     if os.getppid() != parent:  # the parent died before the line above took effect
         os._exit(1)
+
+
+def _run_batch(indices):
+    return _PROCESS_WORKER.batch(indices)
 
 
 def _write_json(path: Path, obj):

@@ -213,7 +213,7 @@ class World:
     def advance(self, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control period with desired velocities ``[B, N, 2]``; returns the robots'
         rewards ``[B]`` and whether each robot was in contact ``[B]``."""
-        v_des = np.clip(np.asarray(v_des, float), -ACTION_BOUND, ACTION_BOUND)
+        v_des = np.minimum(np.maximum(np.asarray(v_des, float), -ACTION_BOUND), ACTION_BOUND)
         bad = np.isnan(v_des)
         if bad.any():
             v_des[bad] = 0.0
@@ -297,7 +297,7 @@ class World:
         contact = (gap < CONTACT_GAP).any(-1)
         if geom.wn is not None:
             contact |= (geom.wn[:, :, 0] - r[:, :1]).min(-1) < CONTACT_GAP
-        intrusion = np.clip(1.0 - gap / PERSONAL_SPACE, 0.0, 1.0).sum(-1)
+        intrusion = np.minimum(np.maximum(1.0 - gap / PERSONAL_SPACE, 0.0), 1.0).sum(-1)
         reached = ~self.goal_reached & (left < 0.3)
         self.goal_reached |= reached
         return progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached, contact

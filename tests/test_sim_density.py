@@ -15,6 +15,7 @@ from scenarios.catalogue import (
     load_family,
     parse_family,
     start_area,
+    start_density,
 )
 from sim.generate import sample_episode, simulate_batch
 from stars.cli import main
@@ -48,7 +49,7 @@ def test_areas_of_start_regions():
 
 def test_200_pedestrians_in_a_small_box_are_refused(tmp_path, capsys):
     """The reported case: 200 pedestrians in a 4.8 m^2 start box."""
-    with pytest.raises(UserError, match=r"pedestrians\[0\]\.count: up to 200 pedestrians .* \(41\.67 per m\^2\)"):
+    with pytest.raises(UserError, match=r"pedestrians\[0\]\.count: up to 200 pedestrians .* \(41\.46 per m\^2 beyond"):
         parse_family(_toml([200, 200], {"rect": [3.0, 6.0, -0.8, 0.8]}), "dense.toml", "dense")
     _write(tmp_path / "dense.toml", _toml([200, 200], {"rect": [3.0, 6.0, -0.8, 0.8]}))
     rc = main(["scenarios", "--scenarios-dir", str(tmp_path)])
@@ -60,7 +61,8 @@ def test_200_pedestrians_in_a_small_box_are_refused(tmp_path, capsys):
 
 def test_the_cap_is_inclusive_and_single_pedestrians_are_exempt():
     rect = [3.0, 6.0, -0.8, 0.8]  # 4.8 m^2
-    most = int(MAX_START_DENSITY * 4.8)
+    most = int(MAX_START_DENSITY * 4.8) + 1  # the first pedestrian needs no room of its own
+    assert start_density(most, Region("rect", tuple(rect))) <= MAX_START_DENSITY
     parse_family(_toml([1, most], {"rect": rect}), "ok.toml", "ok")
     with pytest.raises(UserError, match="per m"):
         parse_family(_toml([1, most + 1], {"rect": rect}), "over.toml", "over")
@@ -70,14 +72,13 @@ def test_the_cap_is_inclusive_and_single_pedestrians_are_exempt():
 def test_every_built_in_family_is_within_the_cap():
     for fam in load_catalogue().values():
         for g in fam.groups:
-            area = start_area(g.start)
-            if g.count[1] > 1 and area is not None:
-                assert g.count[1] / area <= MAX_START_DENSITY, (fam.name, g.name)
+            dens = start_density(g.count[1], g.start)
+            assert dens is None or dens <= MAX_START_DENSITY, (fam.name, g.name)
 
 
 def test_a_family_at_the_cap_keeps_agents_apart_and_inside(tmp_path):
     rect = [2.0, 8.0, -1.4, 1.4]  # 16.8 m^2 in a 3.2 m corridor, packed with oncoming people
-    most = int(MAX_START_DENSITY * 16.8)
+    most = int(MAX_START_DENSITY * 16.8) + 1
     _write(tmp_path / "cap.toml", _toml([most, most], {"rect": rect}))
     fam = load_family(tmp_path / "cap.toml")
     ros = simulate_batch([sample_episode(fam, np.random.default_rng(s)) for s in range(6)])

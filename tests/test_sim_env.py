@@ -98,25 +98,36 @@ def test_full_episode_determinism_1000_steps():
     assert not all(np.array_equal(oa[k], oc[k]) for k in oa)
 
 
-def test_bodies_never_overlap_and_limits_hold():
+# Largest overlap of two bodies (sum of radii minus centre distance) that the contact model
+# allows, from `python bench/bench_soak.py` (1e5 env steps per row over random families and a
+# family at the start-density cap; docs/simulator.md "Soak"): 7.5 cm robot-pedestrian and
+# 7.7 cm between pedestrians under the built-in policies, 10.5 / 15.0 cm when every agent asks
+# for three times its built-in command. Contacts start inside one 0.05 s physics step (a
+# closing speed of 2 m/s is 10 cm per step) and pymunk then pushes the bodies apart.
+OVERLAP_BUILTIN = 0.08
+OVERLAP_X3 = 0.16
+
+
+@pytest.mark.parametrize("scale, bound", [(1.0, OVERLAP_BUILTIN), (3.0, OVERLAP_X3)])
+def test_bodies_overlap_at_most_the_soak_bound_and_limits_hold(scale, bound):
     fam = load_catalogue()["crowd_navigation"]
-    spec = fam.sample(np.random.default_rng(3))
-    env = CrowdEnv(spec=spec, max_cycles=80)
-    env.reset(seed=0)
-    worst, prev_v = 0.0, env.vel.copy()
-    while env.agents:
-        v = env.builtin_actions()
-        env.step_array(v * 3.0)  # ask for more than allowed
-        d = np.linalg.norm(env.pos[:, None] - env.pos[None], axis=-1)
-        gap = d - env.radius[:, None] - env.radius[None]
-        np.fill_diagonal(gap, np.inf)
-        act = env.active[:, None] & env.active[None]
-        worst = min(worst, float(gap[act].min()))
-        speed = np.linalg.norm(env.vel, axis=1)
-        assert (speed <= env.max_speed + 0.35).all()  # contact impulses may add a little
-        prev_v = env.vel.copy()
-    assert worst > -0.05  # pymunk's slop allows millimetres, never a real overlap
-    assert prev_v.shape == env.vel.shape
+    worst, worst_robot = 0.0, 0.0
+    for seed in (3, 4):
+        env = CrowdEnv(spec=fam.sample(np.random.default_rng(seed)), max_cycles=80)
+        env.reset(seed=0)
+        while env.agents:
+            env.step_array(env.builtin_actions() * scale)  # x3: ask for more than allowed
+            d = np.linalg.norm(env.pos[:, None] - env.pos[None], axis=-1)
+            over = env.radius[:, None] + env.radius[None] - d
+            np.fill_diagonal(over, -np.inf)
+            act = env.active[:, None] & env.active[None]
+            worst = max(worst, float(over[act].max()))
+            worst_robot = max(worst_robot, float(over[0, 1:][act[0, 1:]].max(initial=-np.inf)))
+            speed = np.linalg.norm(env.vel, axis=1)
+            assert (speed <= env.max_speed + 0.35).all()  # contact impulses may add a little
+    assert worst_robot <= worst < bound
+    if scale > 1:
+        assert worst > 0.0  # driven hard these crowds do touch: the bound is tested, not vacuous
 
 
 def test_user_policy_replaces_builtin():
