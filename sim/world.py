@@ -42,6 +42,27 @@ ROBOT_YAW_RATE = 1.5
 _NO_CONTACT = pymunk.ShapeFilter(categories=0, mask=0)
 
 
+def _direct_calls():
+    """pymunk's C entry points behind ``pymunk.batch`` and ``Space.step``, or ``None``.
+
+    At crowd sizes pymunk's Python wrappers cost three times the physics itself; the world
+    calls the same C functions directly (the same arithmetic) once a space has taken its first
+    step through the public API. If pymunk's internals are not as expected, everything goes
+    through the public API.
+    """
+    try:
+        from pymunk._chipmunk_cffi import ffi, lib
+
+        return (ffi, lib.cpSpaceEachBody, lib.cpSpaceStep,
+                ffi.addressof(lib, "pmSpaceBodySetIteratorFuncBatched"),
+                ffi.addressof(lib, "pmSpaceBodyGetIteratorFuncBatched"))
+    except (ImportError, AttributeError):
+        return None
+
+
+DIRECT = _direct_calls()
+
+
 def shape_key(spec) -> tuple[int, int, int]:
     """Episodes with the same key can share a world: (agents, walls, waypoints)."""
     return (int(spec.num_agents), int(np.asarray(spec.walls).reshape(-1, 4).shape[0]),
@@ -164,6 +185,26 @@ class World:
             self.shapes.append(shapes)
             self._put.append(put)
             self._get.append(get)
+        self._direct = self._direct_handles()
+        self._stepped = False
+
+    def _direct_handles(self):
+        """Per space, what the direct C calls need (``None``: use the public API)."""
+        if DIRECT is None:
+            return None
+        ffi = DIRECT[0]
+        try:
+            out = []
+            for space, put, get in zip(self.spaces, self._put, self._get, strict=True):
+                d_put, d_get = ffi.new("pmBatchedData *"), ffi.new("pmBatchedData *")
+                for d, buf, f in ((d_put, put, self._set_fields), (d_get, get, self._get_fields)):
+                    d.fields = f.value
+                    d.floatArray = buf._float_arr
+                    d.intArray = buf._int_arr
+                out.append((space._space, d_put, put._float_arr, d_get, get._float_arr))
+            return out
+        except (AttributeError, TypeError):
+            return None
 
     def _physics(self, v_des: np.ndarray):
         """The substeps of one control period toward the desired velocities ``[B, N, 2]``."""
@@ -176,13 +217,26 @@ class World:
             dvn = _norm(dv)
             dv *= np.minimum(1.0, dv_max / np.maximum(dvn, 1e-12))[..., None]
             vb[:, :n] = self.vel + dv
-            for k, space in enumerate(self.spaces):
-                put(space, sf, self._put[k])
-                space.step(PHYSICS_DT)
-                buf = self._get[k]
-                buf.clear()
-                get(space, gf, buf)
-                out[k] = np.frombuffer(buf.float_buf(), np.float64)[: 4 * n].reshape(n, 4)
+            if self._direct is not None and self._stepped:
+                ffi, each, step, f_put, f_get = DIRECT
+                for k, (cs, d_put, a_put, d_get, a_get) in enumerate(self._direct):
+                    num = a_put.num  # what set_space_bodies does: read the buffer from its start
+                    a_put.num = 0
+                    each(cs, f_put, d_put)
+                    a_put.num = num
+                    step(cs, PHYSICS_DT)
+                    a_get.num = 0  # Buffer.clear()
+                    each(cs, f_get, d_get)
+                    out[k] = np.frombuffer(ffi.buffer(a_get.arr, 32 * n), np.float64).reshape(n, 4)
+            else:
+                for k, space in enumerate(self.spaces):
+                    put(space, sf, self._put[k])
+                    space.step(PHYSICS_DT)
+                    buf = self._get[k]
+                    buf.clear()
+                    get(space, gf, buf)
+                    out[k] = np.frombuffer(buf.float_buf(), np.float64)[: 4 * n].reshape(n, 4)
+                self._stepped = True  # pymunk's first-step checks ran through its own step()
             if self._all_active:
                 self.pos = out[..., :2].copy()
                 self.vel = out[..., 2:].copy()

@@ -44,3 +44,16 @@ def test_world_refuses_episodes_of_different_shapes():
     b = CAT["frontal_approach"].sample(np.random.default_rng(0), num_pedestrians=2)
     with pytest.raises(ValueError, match="shapes"):
         World([a, b])
+
+
+def test_direct_pymunk_calls_equal_the_public_api(monkeypatch):
+    """The world's direct C calls into pymunk give the trajectories of pymunk's public API."""
+    import sim.world as world
+
+    assert world.DIRECT is not None  # pymunk as pinned exposes them; else the public API serves
+    specs = [CAT[f].sample(np.random.default_rng(1)) for f in ("crowd_navigation", "narrow_doorway")]
+    fast = [rollout_batch([s], 10.0, 40, 2)[0] for s in specs]
+    monkeypatch.setattr(world, "DIRECT", None)
+    slow = [rollout_batch([s], 10.0, 40, 2)[0] for s in specs]
+    for a, b in zip(fast, slow, strict=True):
+        assert _same(a, b) and a.contacts + np.abs(a.tracks).sum() > 0
