@@ -216,10 +216,12 @@ def bench_generate(scenarios: str | None, count: int, workers: int, mix: str = "
         t0, p0 = time.perf_counter(), time.process_time()
         res = generate_store(GenerateConfig(out=Path(d) / "g.h5", scenarios=scenarios, count=count, seed=0,
                                             workers=workers, label_mix=mix, progress=False, summary_file=False))
-        wall, cpu = time.perf_counter() - t0, time.process_time() - p0
+        wall, cpu_parent = time.perf_counter() - t0, time.process_time() - p0
         c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu += (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+        cpu_workers = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
+        cpu = cpu_parent + cpu_workers
     return {"windows": count, "workers": workers, "seconds": wall, "cpu_seconds": cpu,
+            "cpu_parent_seconds": cpu_parent, "cpu_worker_seconds": cpu_workers,
             "windows_per_s": count / wall, "windows_per_cpu_s": count / cpu,
             "families": res.summary.families,
             "median_agents": res.summary.to_dict()["agents_per_window"]["median"]}
@@ -304,8 +306,9 @@ def _scaling_table(a, out):
 
 def _generate_table(a, out):
     print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
-    print("| scenarios | label mix | median agents | workers | wall s | windows/s | windows per CPU-second | speed-up |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| scenarios | label mix | median agents | workers | wall s | CPU s (parent + workers) | windows/s "
+          "| windows per CPU-second | speed-up |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     gen = {}
     for name, sc, mix in (("crowded", CROWDED, "balanced"), ("crowded_natural", CROWDED, "natural"),
                           ("crowd_navigation", "crowd_navigation", "natural"), ("default", None, "balanced")):
@@ -316,8 +319,10 @@ def _generate_table(a, out):
         label = "all 12" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
         for g in (one, two):
             print(f"| {label} | {mix} | {g['median_agents']:g} | {g['workers']} | {g['seconds']:.1f} | "
-                  f"{g['windows_per_s']:.1f} | {g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
-    print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers")
+                  f"{g['cpu_parent_seconds']:.1f} + {g['cpu_worker_seconds']:.1f} | {g['windows_per_s']:.1f} | "
+                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
+    print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers "
+          f"(wall time; needs 2 idle CPUs: load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     out["generate"] = dict(gen["default"]["1"], crowded=gen["crowded"], default=gen["default"])
 
 

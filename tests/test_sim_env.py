@@ -100,8 +100,8 @@ def test_full_episode_determinism_1000_steps():
 
 # Largest overlap of two bodies (sum of radii minus centre distance) that the contact model
 # allows, from `python bench/bench_soak.py` (1e5 env steps per row over random families and a
-# family at the start-density cap; docs/simulator.md "Soak"): 7.5 cm robot-pedestrian and
-# 7.7 cm between pedestrians under the built-in policies, 10.5 / 15.0 cm when every agent asks
+# family at the start-density cap; docs/simulator.md "Soak"): 7.4 cm robot-pedestrian and
+# 5.7 cm between pedestrians under the built-in policies, 10.5 / 15.4 cm when every agent asks
 # for three times its built-in command. Contacts start inside one 0.05 s physics step (a
 # closing speed of 2 m/s is 10 cm per step) and pymunk then pushes the bodies apart.
 OVERLAP_BUILTIN = 0.08
