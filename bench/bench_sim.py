@@ -323,7 +323,7 @@ def _generate_table(a, out):
                   f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
     print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers "
           f"(wall time; needs 2 idle CPUs: load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
-    out["generate"] = dict(gen["default"]["1"], crowded=gen["crowded"], default=gen["default"])
+    out["generate"] = dict(gen["default"]["1"], **gen)  # windows_per_s: the default mix, one worker
 
 
 if __name__ == "__main__":
