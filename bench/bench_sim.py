@@ -16,9 +16,10 @@
    that grows with the crowd, its 4 walls), the same three engines; the log-log slope between
    neighbouring sizes (1 = linear) and our labelling's share.
 3. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
-   (this process and its workers) with 1 and 2 workers, on a crowded mix (crowd_navigation,
-   robot_crowding, perpendicular_traffic, parallel_traffic) and on the default (whole catalogue,
-   balanced), and the 2-worker speed-up in wall time.
+   (this process and its workers) with 1 and 2 workers, on the crowded stand-in mix
+   (crowd_navigation, robot_crowding, perpendicular_traffic, parallel_traffic) with the balanced
+   and the natural label mix, on crowd_navigation alone and on the default (whole catalogue,
+   balanced), and the 2-worker speed-up in wall time (which needs two idle CPUs).
 
 Times are CPU seconds of the engine's process (every engine here is single-threaded), so other
 load on a shared machine disturbs them less than wall time; each engine runs ``--repeat``
