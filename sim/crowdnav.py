@@ -36,7 +36,7 @@ it has one):
 
 - ``success``: the robot's centre is within its radius of the goal (CrowdNav ``ReachGoal``);
 - ``collision``: the robot touched a pedestrian or a wall at some step: surface gap below
-  ``sim.env.CONTACT_GAP`` (2 cm). CrowdNav's test is gap < 0; pymunk keeps bodies from
+  ``sim.world.CONTACT_GAP`` (2 cm). CrowdNav's test is gap < 0; pymunk keeps bodies from
   overlapping, so touching is the contact that can be seen here;
 - ``wall_collision``: that contact was with a wall (CrowdNav has none; its collisions are the
   pedestrian ones);
@@ -68,8 +68,9 @@ from dataclasses import dataclass
 import gymnasium
 import numpy as np
 
-from sim.behaviours import closest_on_segments
-from sim.env import CONTACT_GAP, CrowdEnv
+from sim.env import CrowdEnv
+from sim.geometry import closest_on_segments
+from sim.world import CONTACT_GAP
 from stars.errors import UserError
 
 ENV_ID = "stars/CrowdNav-v0"

@@ -5,7 +5,9 @@ speed and acceleration limits); walls are static pymunk segments; pymunk resolve
 bodies do not overlap. Physics runs at a fixed 0.05 s step; one environment step is one control
 period (``control_rate`` Hz, default 10 Hz = 2 physics steps) during which each agent's action,
 a desired planar velocity (``Box(-2.5, 2.5, (2,))`` m/s), is tracked under its acceleration
-limit.
+limit. The physics, the built-in behaviours and the reward are :class:`sim.world.World`'s (one
+episode here; batched rollouts step many at once). An agent missing from ``step()``'s actions
+(or given ``None``) takes its built-in behaviour's action for that step.
 
 Observation (``Box``, float32, egocentric: agent ``i``'s body frame, x along its heading)::
 
@@ -13,54 +15,36 @@ Observation (``Box``, float32, egocentric: agent ``i``'s body frame, x along its
      k nearest agents x (dx, dy, dvx, dvy, is_robot, present),           6k
      m nearest walls x (closest-point dx, dy, present)]                  3m
 
-with k = 6, m = 4 by default (60 values), all built at once from one ``[N, ...]`` state array.
-The robot's reward per step: progress along its route (m), minus 1 per contact, minus the
-personal-space intrusion (sum over pedestrians of ``max(0, 1 - gap / 0.5)`` x 0.1), plus 5 on
-first reaching its goal. Pedestrians' rewards are 0. Episodes truncate after ``max_cycles``
-steps (no terminations).
+with k = 6, m = 4 by default (6 + 36 + 12 = 54 values), all built at once from the state's
+shared pair geometry (:mod:`sim.geometry`). The robot's reward per step: progress along its
+route (m), minus 1 per contact, minus the personal-space intrusion (sum over pedestrians of
+``max(0, 1 - gap / 0.5)`` x 0.1), plus 5 on first reaching its goal. Pedestrians' rewards are
+0. Episodes truncate after ``max_cycles`` steps (no terminations).
 
 ``state()`` is the flat global state ``[N x (x, y, vx, vy, heading, goal x, goal y, active)]``.
 ``render_mode="rgb_array"`` draws a top-down picture with numpy alone; ``"rerun"`` logs every
 step to a rerun recording (``sim.render_rerun``, needs the ``viz`` extra): to ``rerun_path``
 (an ``.rrd`` file) if given, to a spawned viewer with ``rerun_spawn=True``, else to a viewer
-already running.
+already running. Any other ``render_mode`` is refused.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-import pymunk
-import pymunk.batch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from scenarios.catalogue import PHYSICS_RATE, EpisodeSpec, Family
-from sim.behaviours import BehaviourParams, CrowdBehaviour, _norm, closest_on_segments
+from sim.behaviours import BehaviourParams
+from sim.geometry import k_nearest
+from sim.world import ACTION_BOUND, World
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
-PHYSICS_DT = 1.0 / PHYSICS_RATE
-ACTION_BOUND = 2.5
-"""Bound (m/s) of every action component; each agent's own max speed clamps it further."""
 OBS_RANGE = 10.0
 """Observed relative positions are clipped to +- this (m); farther agents are absent."""
 VEL_BOUND = 5.0
 STATE_BOUND = 100.0
-CONTACT_GAP = 0.02
-PERSONAL_SPACE = 0.5
-GOAL_LEAVE = 0.3
-"""A pedestrian within this distance (m) of its final goal leaves the scene (no longer valid)."""
-HEADING_MIN_SPEED = 0.25
-"""Below this speed (m/s) an agent keeps its heading."""
-ROBOT_YAW_RATE = 1.5
-"""Largest turn rate (rad/s) of the robot's heading."""
-
-
-def _rotate(v: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Rotate ``v [..., 2]`` by ``-theta`` given ``cos, sin`` broadcastable to ``v[..., 0]``."""
-    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], -1)
 
 
 class CrowdEnv(ParallelEnv):
@@ -91,6 +75,9 @@ class CrowdEnv(ParallelEnv):
                  render_mode: str | None = None, params: BehaviourParams | None = None,
                  recording_name: str = "stars_crowd", rerun_path: str | None = None,
                  rerun_spawn: bool = False, leave_at_goal: bool = True):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise UserError(f"CrowdEnv: unknown render_mode {render_mode!r}; known: "
+                            f"{', '.join(self.metadata['render_modes'])} or None")
         if spec is None:
             if family is None:
                 family = "circular_crossing"
@@ -108,7 +95,7 @@ class CrowdEnv(ParallelEnv):
         if abs(k - round(k)) > 1e-9 or round(k) < 1:
             raise UserError(f"CrowdEnv: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
         self.substeps = int(round(k))
-        self.dt = self.substeps * PHYSICS_DT
+        self.dt = self.substeps / PHYSICS_RATE
         self.control_rate = float(control_rate)
         self.fixed_spec = spec
         self.family = family
@@ -128,6 +115,7 @@ class CrowdEnv(ParallelEnv):
         n = len(self.possible_agents)
         self.obs_dim = 6 + 6 * self.k + 3 * self.m
         lo, hi = self._obs_bounds()
+        self._obs_lo, self._obs_hi = lo.astype(np.float64), hi.astype(np.float64)
         obs_space = spaces.Box(lo, hi, dtype=np.float32)
         act_space = spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(2,), dtype=np.float32)
         # one object per agent, created once: the same object on every call
@@ -137,6 +125,7 @@ class CrowdEnv(ParallelEnv):
         self._rng = np.random.default_rng()
         self._renderer = None
         self.spec_now: EpisodeSpec | None = None
+        self.world: World | None = None
 
     # -- spaces ----------------------------------------------------------------------------
     def _obs_bounds(self):
@@ -155,6 +144,25 @@ class CrowdEnv(ParallelEnv):
     def action_space(self, agent):
         return self._act_spaces[agent]
 
+    # -- the state, as one episode of the world ---------------------------------------------
+    pos = property(lambda self: self.world.pos[0], doc="``[N, 2]`` positions (m).")
+    vel = property(lambda self: self.world.vel[0], doc="``[N, 2]`` velocities (m/s).")
+    heading = property(lambda self: self.world.heading[0], doc="``[N]`` headings (rad).")
+    active = property(lambda self: self.world.active[0], doc="``[N]`` agents in the scene.")
+    gone = property(lambda self: self.world.gone[0], doc="``[N]`` pedestrians that left at their goal.")
+    radius = property(lambda self: self.world.radius[0])
+    max_speed = property(lambda self: self.world.max_speed[0])
+    max_accel = property(lambda self: self.world.max_accel[0])
+    delay = property(lambda self: self.world.delay[0])
+    waypoints = property(lambda self: self.world.waypoints[0])
+    wp_index = property(lambda self: self.world.wp_index[0])
+    walls = property(lambda self: self.world.walls[0], doc="``[W, 4]`` wall segments.")
+    t = property(lambda self: self.world.t, doc="Seconds since the episode began.")
+    steps = property(lambda self: self.world.steps)
+    goal_reached = property(lambda self: bool(self.world.goal_reached[0]))
+    path_left = property(lambda self: float(self.world.path_left[0]), doc="The robot's remaining route (m).")
+    behaviour = property(lambda self: self.world.behaviour)
+
     # -- episode ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -167,245 +175,142 @@ class CrowdEnv(ParallelEnv):
             raise UserError(f"CrowdEnv.reset: spec has {spec.num_agents} agents, env expects "
                             f"{len(self.possible_agents)}")
         self.spec_now = spec
+        self.world = World([spec], self.control_rate, self.params, self.leave_at_goal)
         n = spec.num_agents
-        self._noise_rng = np.random.default_rng(np.random.SeedSequence([spec.noise_seed, 1]))
-        self.behaviour = CrowdBehaviour(spec, self.dt, self.params)
-        self.radius = np.asarray(spec.radius, float)
-        self.max_speed = np.asarray(spec.max_speed, float)
-        self.max_accel = np.asarray(spec.max_accel, float)
-        self.delay = np.asarray(spec.delay, float)
-        self.waypoints = np.asarray(spec.waypoints, float)
-        self.wp_index = np.zeros(n, np.int64)
-        self.walls = np.asarray(spec.walls, float).reshape(-1, 4)
-        self.t = 0.0
-        self.steps = 0
-        self.active = self.delay <= 0.0
-        self.gone = np.zeros(len(self.delay), bool)  # pedestrians that reached their goal and left
-        self.pos = np.asarray(spec.pos, float).copy()
-        first = self.waypoints[:, 0] - self.pos
-        self.heading = np.arctan2(first[:, 1], first[:, 0])
-        # start walking: agents begin at their preferred speed toward their first waypoint
-        e = first / np.maximum(np.linalg.norm(first, axis=1, keepdims=True), 1e-9)
-        self.vel = np.where(self.active[:, None], e * np.asarray(spec.speed)[:, None], 0.0)
-        self.goal_reached = False
-        self._q_step = -1
-        self._build_space()
-        self._advance_waypoints()
-        self.path_left = self._path_left()
+        self._rows = np.arange(n)
+        self._not_self = ~np.eye(n, dtype=bool)
+        obs_const = np.zeros((n, self.obs_dim))
+        obs_const[:, 4] = np.asarray(spec.speed)
+        obs_const[:, 5] = self.radius
+        self._obs_const = obs_const
         self.agents = list(self.possible_agents)
         self._log_render()
         return self._observations(), {a: {} for a in self.agents}
 
-    def _build_space(self):
-        self.space = pymunk.Space()
-        self.space.gravity = (0.0, 0.0)
-        # pymunk's defaults are in pixels; in metres a 0.1 slop would allow 10 cm overlaps
-        self.space.collision_slop = 0.005
-        self.space.iterations = 20
-        self.space.collision_bias = 1e-5
-        self.bodies, self.shapes = [], []
-        for i in range(self.pos.shape[0]):
-            body = pymunk.Body(float(self.spec_now.mass[i]), math.inf)
-            body.position = tuple(self.pos[i])
-            body.velocity = tuple(self.vel[i])
-            shape = pymunk.Circle(body, float(self.radius[i]))
-            shape.elasticity = 0.0
-            shape.friction = 0.0
-            if not self.active[i]:
-                shape.filter = pymunk.ShapeFilter(categories=0, mask=0)
-            self.space.add(body, shape)
-            self.bodies.append(body)
-            self.shapes.append(shape)
-        for w in self.walls:
-            seg = pymunk.Segment(self.space.static_body, tuple(w[:2]), tuple(w[2:]), 0.02)
-            seg.elasticity = 0.0
-            seg.friction = 0.0
-            self.space.add(seg)
-        self._fields = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
-        self._get_buf = pymunk.batch.Buffer()
-        # native body order: our dynamic bodies in insertion order, then (with walls) the static
-        # body; checked once here so a pymunk change cannot silently scramble agents
-        pymunk.batch.get_space_bodies(self.space, self._fields, self._get_buf)
-        pv = np.frombuffer(self._get_buf.float_buf(), np.float64).reshape(-1, 4).copy()
-        n = self.pos.shape[0]
-        if pv.shape[0] < n or not np.array_equal(pv[:n, :2], self.pos):
-            raise RuntimeError("pymunk.batch body order differs from insertion order")
-        self._pv = pv
-        self._set_buf = pymunk.batch.Buffer()
-        self._set_buf.set_float_buf(self._pv)
-
-    def _advance_waypoints(self):
-        last = self.waypoints.shape[1] - 1
-        rows = np.arange(len(self.pos))
-        for _ in range(last):  # at most V - 1 advances per step; V is tiny
-            wp = self.waypoints[rows, self.wp_index]
-            nxt = self.waypoints[rows, np.minimum(self.wp_index + 1, last)]
-            # a via point counts as passed once the agent is near it and past it along the next
-            # leg (so an agent pushed back through a door aims at the door again, not the wall)
-            past = ((self.pos - wp) * (nxt - wp)).sum(1) > 0
-            near = _norm(wp - self.pos) < self.params.waypoint_reach
-            reach = near & past & (self.wp_index < last)
-            if not reach.any():
-                break
-            self.wp_index = self.wp_index + reach
-
-    def _walls_q(self) -> np.ndarray | None:
-        """``[N, W, 2]`` closest wall points of the current positions (computed once per step)."""
-        if not len(self.walls):
-            return None
-        if self._q_step != self.steps:
-            self._q = closest_on_segments(self.pos, self.walls)
-            self._q_step = self.steps
-        return self._q
-
     def target(self) -> np.ndarray:
         """``[N, 2]`` each agent's current waypoint."""
-        return self.waypoints[np.arange(len(self.pos)), self.wp_index]
-
-    def _path_left(self) -> float:
-        wp = self.waypoints[0]
-        j = int(self.wp_index[0])
-        legs = _norm(np.diff(wp[j:], axis=0)).sum() if j < len(wp) - 1 else 0.0
-        return float(np.linalg.norm(wp[j] - self.pos[0]) + legs)
+        return self.world.target[0].copy()
 
     def builtin_actions(self) -> np.ndarray:
         """``[N, 2]`` the built-in policies' desired velocities for the current state."""
-        noise = self._noise_rng.standard_normal((len(self.pos), 2))
-        uniform = self._noise_rng.random(len(self.pos))
-        final = self.wp_index == self.waypoints.shape[1] - 1
-        return self.behaviour.act(self.pos, self.vel, self.heading, self.target(), self.active,
-                                  noise, uniform, final, self._walls_q())
+        return self.world.builtin_actions()[0]
 
     def step(self, actions: dict):
+        """PettingZoo step: ``actions[agent]`` is a desired velocity (m/s, world frame).
+
+        An agent missing from ``actions`` (or given ``None``) takes its built-in behaviour's
+        action for this step; the behaviours (their timers, mode triggers and noise) are
+        consulted only on steps where some agent falls back on them.
+        """
         n = len(self.possible_agents)
         v_des = np.zeros((n, 2))
+        missing = []
         for i, a in enumerate(self.possible_agents):
-            if a in actions and actions[a] is not None:
-                v_des[i] = np.asarray(actions[a], dtype=float).reshape(2)
+            act = actions.get(a)
+            if act is None:
+                missing.append(i)
+            else:
+                v_des[i] = np.asarray(act, dtype=float).reshape(2)
+        if missing and self.agents:
+            v_des[missing] = self.builtin_actions()[missing]
         return self.step_array(v_des)
 
     def step_array(self, v_des: np.ndarray):
         """Step with all desired velocities at once (``[N, 2]``); returns the PettingZoo 5-tuple."""
-        if not self.agents:
-            raise RuntimeError("step() called on a finished episode; call reset()")
-        v_des = np.clip(np.nan_to_num(np.asarray(v_des, float)), -ACTION_BOUND, ACTION_BOUND)
-        n = len(self.possible_agents)
-        speed = _norm(v_des)
-        v_des *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-9))[:, None]
-        # appear delayed agents (their bodies collide from now on)
-        appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
-        for i in np.flatnonzero(appear):
-            self.shapes[i].filter = pymunk.ShapeFilter()
-        self.active |= appear
-        v_des = np.where(self.active[:, None], v_des, 0.0)
-        dv_max = self.max_accel * PHYSICS_DT
-        for _ in range(self.substeps):
-            dv = v_des - self.vel
-            dvn = _norm(dv)
-            dv *= np.minimum(1.0, dv_max / np.maximum(dvn, 1e-12))[:, None]
-            self._pv[:n, :2] = self.pos
-            self._pv[:n, 2:] = self.vel + dv
-            pymunk.batch.set_space_bodies(self.space, self._fields, self._set_buf)
-            self.space.step(PHYSICS_DT)
-            self._get_buf.clear()
-            pymunk.batch.get_space_bodies(self.space, self._fields, self._get_buf)
-            pv = np.frombuffer(self._get_buf.float_buf(), np.float64).reshape(-1, 4)[:n]
-            self.pos = np.where(self.active[:, None], pv[:, :2], self.pos)
-            self.vel = np.where(self.active[:, None], pv[:, 2:], 0.0)
-        self.t += self.dt
-        self.steps += 1
-        sp = _norm(self.vel)
-        # heading follows the direction of travel; standing or jostled agents keep theirs, and
-        # the robot turns at most ROBOT_YAW_RATE (a base does not spin when pushed)
-        moving = sp > HEADING_MIN_SPEED
-        want = np.where(moving, np.arctan2(self.vel[:, 1], self.vel[:, 0]), self.heading)
-        turn = (want - self.heading + np.pi) % (2 * np.pi) - np.pi
-        turn[0] = np.clip(turn[0], -ROBOT_YAW_RATE * self.dt, ROBOT_YAW_RATE * self.dt)
-        self.heading = (self.heading + turn + np.pi) % (2 * np.pi) - np.pi
-        self._advance_waypoints()
-        # a pedestrian that reaches its goal leaves the scene (people do not stand at their
-        # destination waiting, which would read as yielding to whoever walks by)
-        last = self.waypoints.shape[1] - 1
-        at_goal = (self.wp_index == last) & (_norm(self.waypoints[:, -1] - self.pos) < GOAL_LEAVE)
-        leave = at_goal & self.active & (np.arange(n) > 0) & self.leave_at_goal
-        for i in np.flatnonzero(leave):
-            self.shapes[i].filter = pymunk.ShapeFilter(categories=0, mask=0)
-        self.gone |= leave
-        self.active &= ~leave
-        self.vel[leave] = 0.0
-
-        # robot reward
-        left = self._path_left()
-        progress = self.path_left - left
-        self.path_left = left
-        gap = _norm(self.pos[1:] - self.pos[0]) - self.radius[1:] - self.radius[0]
-        gap = np.where(self.active[1:], gap, np.inf)
-        wall_gap = np.inf
-        if len(self.walls):
-            q = self._walls_q()[0]
-            wall_gap = float((_norm(q - self.pos[0]) - self.radius[0]).min())
-        contact = bool((gap < CONTACT_GAP).any() or wall_gap < CONTACT_GAP)
-        intrusion = float(np.clip(1.0 - gap / PERSONAL_SPACE, 0.0, 1.0).sum())
-        reached = (not self.goal_reached) and left < 0.3
-        self.goal_reached |= reached
-        r_robot = progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached
-
+        r_robot, contact = self._advance(v_des)
         obs = self._observations()
-        rewards = {a: 0.0 for a in self.agents}
-        rewards["robot"] = float(r_robot)
-        trunc = self.steps >= self.max_cycles
-        terminations = {a: False for a in self.agents}
-        truncations = {a: trunc for a in self.agents}
+        rewards = dict.fromkeys(self.agents, 0.0)
+        rewards["robot"] = r_robot
+        trunc = self.world.steps >= self.max_cycles
+        terminations = dict.fromkeys(self.agents, False)
+        truncations = dict.fromkeys(self.agents, trunc)
         infos = {a: {} for a in self.agents}
-        infos["robot"] = {"contact": contact, "goal_reached": bool(self.goal_reached)}
-        self._log_render()
+        infos["robot"] = {"contact": contact, "goal_reached": self.goal_reached}
         if trunc:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
+    def advance(self, v_des: np.ndarray) -> tuple[float, bool]:
+        """:meth:`step_array` without observations or dicts (rollouts that need neither).
+
+        Returns the robot's reward and whether it was in contact.
+        """
+        out = self._advance(v_des)
+        if self.world.steps >= self.max_cycles:
+            self.agents = []
+        return out
+
+    def _advance(self, v_des) -> tuple[float, bool]:
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        r, contact = self.world.advance(np.asarray(v_des, float)[None])
+        self._log_render()
+        return float(r[0]), bool(contact[0])
+
     # -- observations and state --------------------------------------------------------------
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self.observe_all()
-        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+        if len(self.agents) == len(self.possible_agents):
+            return dict(zip(self.possible_agents, obs, strict=True))
+        live = set(self.agents)
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in live}
 
     def observe_all(self) -> np.ndarray:
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
-        n, k, m = len(self.pos), self.k, self.m
-        c, s = np.cos(self.heading), np.sin(self.heading)
-        out = np.zeros((n, self.obs_dim), np.float64)
-        out[:, 0:2] = _rotate(self.target() - self.pos, c, s)
-        out[:, 2:4] = _rotate(self.vel, c, s)
-        out[:, 4] = np.asarray(self.spec_now.speed)
-        out[:, 5] = self.radius
-        rel = self.pos[None, :, :] - self.pos[:, None, :]  # [i, j] = p_j - p_i
-        dvel = self.vel[None, :, :] - self.vel[:, None, :]
-        d = _norm(rel)
-        ok = self.active[None, :] & (d < OBS_RANGE)
-        np.fill_diagonal(ok, False)
-        key = np.where(ok, d, np.inf)
+        n, k, m = len(self.possible_agents), self.k, self.m
+        pos, vel, active = self.pos, self.vel, self.active
+        geom = self.world.geometry()
+        pairs = geom.pairs
         kk = min(k, n - 1)
+        mm = min(m, 0 if geom.wn is None else geom.wn.shape[1])
+        # every vector an agent sees, in the world frame: goal, own velocity, neighbours'
+        # offsets and relative velocities, closest wall points; then one rotation into its frame
+        vec = np.empty((n, 2 + 2 * kk + mm, 2))
+        vec[:, 0] = self.world.target[0] - pos
+        vec[:, 1] = vel
         if kk > 0:
-            idx = np.argsort(key, axis=1, kind="stable")[:, :kk]
-            rows = np.arange(n)[:, None]
-            present = ok[rows, idx]
-            r = _rotate(rel[rows, idx], c[:, None], s[:, None])
-            dv = _rotate(dvel[rows, idx], c[:, None], s[:, None])
-            block = np.concatenate([r, dv, (idx == 0)[..., None], np.ones_like(r[..., :1])], -1)
-            block = np.where(present[..., None], block, 0.0)
+            if pairs.dense:
+                nd = pairs.nd[0]
+                ok = (nd < OBS_RANGE) & self._not_self
+                if not active.all():
+                    ok &= active[None, :]
+                idx = np.argsort(np.where(ok, nd, np.inf), axis=1, kind="stable")[:, :kk]
+                present = ok[self._rows[:, None], idx]
+            else:
+                idx, present = k_nearest(pos, active, kk, OBS_RANGE)
+            vec[:, 2:2 + kk] = pos[idx] - pos[:, None, :]
+            vec[:, 2 + kk:2 + 2 * kk] = vel[idx] - vel[:, None, :]
+        if mm > 0:
+            wn = geom.wn[0]
+            widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
+            cols = self._rows[None, :]
+            near = (wn[widx, cols] < OBS_RANGE).T
+            vec[:, 2 + 2 * kk:, 0] = -geom.wx[0][widx, cols].T  # closest point minus agent
+            vec[:, 2 + 2 * kk:, 1] = -geom.wy[0][widx, cols].T
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        rot_t = np.empty((n, 2, 2))  # transposed rotation by -heading: v_body = v @ rot_t
+        rot_t[:, 0, 0] = rot_t[:, 1, 1] = c
+        rot_t[:, 0, 1], rot_t[:, 1, 0] = -s, s
+        body = vec @ rot_t
+        out = self._obs_const.copy()
+        out[:, 0:4] = body[:, :2].reshape(n, 4)
+        if kk > 0:
+            block = np.empty((n, kk, 6))
+            block[..., 0:2] = body[:, 2:2 + kk]
+            block[..., 2:4] = body[:, 2 + kk:2 + 2 * kk]
+            block[..., 4] = idx == 0
+            block[..., 5] = 1.0
+            block *= present[..., None]
             out[:, 6:6 + 6 * kk] = block.reshape(n, -1)
-        if len(self.walls) and m > 0:
-            q = self._walls_q() - self.pos[:, None, :]
-            wd = _norm(q)
-            mm = min(m, len(self.walls))
-            widx = np.argsort(wd, axis=1, kind="stable")[:, :mm]
-            rows = np.arange(n)[:, None]
-            near = wd[rows, widx] < OBS_RANGE
-            wq = _rotate(q[rows, widx], c[:, None], s[:, None])
-            wb = np.where(near[..., None], np.concatenate([wq, np.ones_like(wq[..., :1])], -1), 0.0)
+        if mm > 0:
+            wb = np.empty((n, mm, 3))
+            wb[..., 0:2] = body[:, 2 + 2 * kk:]
+            wb[..., 2] = 1.0
+            wb *= near[..., None]
             off = 6 + 6 * k
             out[:, off:off + 3 * mm] = wb.reshape(n, -1)
-        lo, hi = self._obs_spaces["robot"].low, self._obs_spaces["robot"].high
-        return np.clip(out, lo, hi).astype(np.float32)
+        np.minimum(np.maximum(out, self._obs_lo, out=out), self._obs_hi, out=out)
+        return out.astype(np.float32)
 
     def state(self) -> np.ndarray:
         goal = self.waypoints[:, -1] if self.spec_now is not None else np.zeros((len(self.possible_agents), 2))

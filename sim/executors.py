@@ -62,14 +62,15 @@ def merge_summaries(summaries: Iterable):
             out.graph[k][1] += hi
         out.windows += s.windows
         out.dropped += s.dropped
+        out.agents.extend(s.agents)
     return out
 
 
 class GenerateShard:
     """Shard task: windows ``a..b-1`` with ``generate_store``'s settings, as store bytes.
 
-    ``settings`` are ``generate_store``'s keyword arguments; the output path, index range,
-    progress, workers and the summary file are the task's own.
+    ``settings`` are :class:`sim.generate.GenerateConfig`'s fields; the output path, index
+    range, progress, workers and the summary file are the task's own.
     """
 
     OWN = ("out", "index_range", "progress", "workers", "summary_file")
@@ -83,8 +84,8 @@ class GenerateShard:
         with tempfile.TemporaryDirectory(prefix="stars-shard-") as tmp:
             path = Path(tmp) / f"shard-{a}-{b}.h5"
             try:
-                gen.generate_store(path, index_range=(a, b), progress=False, workers=1,
-                                   summary_file=False, **self.settings)
+                res = gen.generate_store(gen.GenerateConfig(out=path, index_range=(a, b), progress=False,
+                                                            workers=1, summary_file=False, **self.settings))
             except UserError as exc:
                 # a shard whose windows all disagreed (--agree-only) is empty, not an error:
                 # the store refuses to write no window, the generator to keep none
@@ -93,7 +94,7 @@ class GenerateShard:
                 empty = gen.Summary()  # every window of the shard disagreed (--agree-only)
                 empty.dropped = b - a
                 return None, empty
-            return path.read_bytes(), gen.generate_store.last_summary
+            return path.read_bytes(), res.summary
 
 
 class SerialExecutor:
@@ -204,18 +205,19 @@ def make_executor(name: str, address: str | None = None):
     raise UserError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {name!r}")
 
 
-def generate_sharded(out, executor, shards: int | None = None, **settings) -> Path:
+def generate_sharded(out, executor, shards: int | None = None, **settings):
     """Windows ``index_range`` (default ``0:count``) made in shards by ``executor``, merged at ``out``.
 
-    ``settings`` are :func:`sim.generate.generate_store`'s keyword arguments. ``shards``
-    defaults to :data:`SHARDS_PER_CPU` per cluster CPU. Writes ``out`` and
-    ``<out>.summary.json`` (unless ``summary_file=False``) exactly as a local run does, and sets
-    ``generate_store.last_summary``. Nothing is written at ``out`` unless every shard succeeded.
+    ``settings`` are :class:`sim.generate.GenerateConfig`'s fields. ``shards`` defaults to
+    :data:`SHARDS_PER_CPU` per cluster CPU. Writes ``out`` and ``<out>.summary.json`` (unless
+    ``summary_file=False``) exactly as a local run does and returns the same
+    :class:`sim.generate.GenerateResult`. Nothing is written at ``out`` unless every shard succeeded.
     """
     import sim.generate as gen
     from stars.store import merge_stores
 
-    count = settings.get("count", 1000)
+    count = settings.get("count")
+    count = gen.DEFAULT_COUNT if count is None else count
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise UserError(f"--count: expected a whole number >= 1, got {count!r}")
     index_range = settings.get("index_range")
@@ -256,16 +258,20 @@ def generate_sharded(out, executor, shards: int | None = None, **settings) -> Pa
         write_json_atomic(Path(str(path) + ".summary.json"),
                           dict(summary.to_dict(), index_range=[a, b], seed=int(settings.get("seed", 0))),
                           indent=1, sort_keys=True)
-    gen.generate_store.last_summary = summary
-    return path
+    summary_path = Path(str(path) + ".summary.json") if settings.get("summary_file", True) else None
+    return gen.GenerateResult(path=Path(path), summary=summary, summary_path=summary_path, index_range=(a, b),
+                              workers=1)
 
 
-def executor_generate(name: str, address: str | None = None) -> Callable[..., Path]:
-    """A stand-in for ``generate_store(out, **settings)`` that runs on the executor ``name``."""
+def executor_generate(name: str, address: str | None = None) -> Callable:
+    """A stand-in for ``generate_store(cfg)`` that runs on the executor ``name``."""
+    import dataclasses
+
     executor = make_executor(name, address)
 
-    def generate(out, **settings) -> Path:
-        return generate_sharded(out, executor, **settings)
+    def generate(cfg):
+        fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+        return generate_sharded(fields.pop("out"), executor, **fields)
 
     return generate
 

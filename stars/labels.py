@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from stars.errors import RecordError
+from stars.label_neighbours import neighbour_evidence
 from stars.vocab import ACTIONS, ROBOT_LABELS
 
 RULES: tuple[str, ...] = ("overtake", "follow", "yield", "avoid")
@@ -147,6 +148,10 @@ class LabelParams:
         for k, v in asdict(self).items():
             if k not in ("priority", "robot_heading") and not (v >= 0):
                 raise ValueError(f"LabelParams.{k}: must be a finite number >= 0, got {v}")
+
+
+_DEFAULT_PARAMS = LabelParams()
+"""Shared default thresholds (frozen; building one runs the field checks, a third of a millisecond)."""
 
 
 @dataclass
@@ -303,7 +308,7 @@ def explain_actions(
     Returns:
         :class:`ActionEvidence`; ``.label`` is what :func:`label_actions` returns.
     """
-    p = params or LabelParams()
+    p = params or _DEFAULT_PARAMS
     tracks, valid = _check(tracks, valid, robot_index, rate)
     n, t = valid.shape
     dt = 1.0 / rate
@@ -387,15 +392,9 @@ def explain_actions(
     # --- yield: speed drop below a share of the speed reached so far, robot near and in front
     peak = np.maximum.accumulate(np.where(vok, speed, 0.0), axis=1)
     slow = vok & joint & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
-    # who else is ahead of the pedestrian, closer than the robot? (all agents, all steps at once)
-    d_all = xy[None, :, :, :] - xy[:, None, :, :]  # [i, j, T, 2]: j seen from i
-    dd = np.hypot(d_all[..., 0], d_all[..., 1])
-    b_all = np.abs(_wrap(np.arctan2(d_all[..., 1], d_all[..., 0]) - theta[:, None, :]))
-    other = valid[:, None, :] & valid[None, :, :] & ~np.eye(n, dtype=bool)[..., None]
-    other[:, r] = False
-    blocker = (dd < dist[:, None, :]) & (dd < p.yield_block_m)
-    blocked = (other & (b_all <= deg(p.yield_block_deg)) & blocker).any(axis=1)
-    nearest_other = np.where(other, dd, np.inf).min(axis=1)  # [N, T]
+    # who else is near the pedestrian (closer than the robot, ahead, on its path side)?
+    side = np.where(y >= 0, 1.0, -1.0)
+    blocked, nearest_other, inward = neighbour_evidence(xy, valid, theta, dist, side, n_r, r, p)
     attributable = dist <= nearest_other + p.attribution_slack_m
     # the robot approaches, or passes straight ahead (someone standing at its goal stays put
     # while the robot walks away: that is no yielding)
@@ -426,17 +425,14 @@ def explain_actions(
     t_ref = np.where(cruise, idx, -1).max(axis=1)
     v_ref = np.take_along_axis(vel, t_ref[:, None, None], 1)[:, 0]
     v_ref = np.where(ref_win.any(axis=1)[:, None], v_ref, 0.0)
-    side = np.where(y >= 0, 1.0, -1.0)
     away = side[..., None] * n_r[None]  # unit vector away from the ray
     dev = np.einsum("ntc,ntc->nt", vel - v_ref[:, None], away)
     use = near & vok & (idx >= t0[:, None]) & attributable & (dist > p.avoid_contact_m)
     use &= nearest_other >= p.avoid_crowd_m  # a close pedestrian, not the robot, may be the cause
-    if p.avoid_crowd_side_m > 0:
+    if inward is not None:
         # a neighbour on the path side pushes the pedestrian away from the path whatever the
         # robot does: such steps are no evidence of a response to the robot
-        y_all = np.einsum("ijtc,tc->ijt", d_all, n_r)  # lateral offset of j relative to i
-        inward = (y_all * side[:, None, :] < 0) & (dd < p.avoid_crowd_side_m) & other
-        use &= ~inward.any(axis=1)
+        use &= ~inward
     # largest rise of the accumulated shift (a first approach toward the ray does not offset it)
     cum = np.cumsum(np.where(use, dev * dt, 0.0), axis=1)
     shift = np.maximum((cum - np.minimum.accumulate(np.minimum(cum, 0.0), axis=1)).max(axis=1), 0.0)

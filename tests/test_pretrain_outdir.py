@@ -14,8 +14,7 @@ def store(tmp_path_factory):
     import sim.generate as gen
 
     d = tmp_path_factory.mktemp("data")
-    return gen.generate_store(gen.GenerateConfig(out=d / "s.h5", count=6, seed=0, progress=False)).path \
-        if hasattr(gen, "GenerateResult") else gen.generate_store(d / "s.h5", count=6, seed=0, progress=False)
+    return gen.generate_store(gen.GenerateConfig(out=d / "s.h5", count=6, seed=0, progress=False)).path
 
 
 def snapshot(folder):

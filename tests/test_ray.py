@@ -7,6 +7,7 @@ with the serial executor, which needs no Ray.
 import hashlib
 import importlib.util
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -24,6 +25,11 @@ def sha(path) -> str:
     return hashlib.sha256(open(path, "rb").read()).hexdigest()
 
 
+def local_store(path, **kw) -> Path:
+    """A local (reference) run of ``stars generate``."""
+    return gen.generate_store(gen.GenerateConfig(out=path, **kw)).path
+
+
 def test_split_range_covers_in_order():
     assert split_range(0, 10, 3) == [(0, 3), (3, 6), (6, 10)]
     assert split_range(5, 7, 8) == [(5, 6), (6, 7)]  # never an empty shard
@@ -32,11 +38,11 @@ def test_split_range_covers_in_order():
 
 @pytest.mark.parametrize("shards, kw", [(4, {}), (3, {"index_range": "2:9"}), (6, {"agree_only": True})])
 def test_serial_shards_give_the_local_bytes(tmp_path, shards, kw):
-    local = gen.generate_store(tmp_path / "local.h5", scenarios=FAMS, count=10, seed=2, progress=False, **kw)
+    local = local_store(tmp_path / "local.h5", scenarios=FAMS, count=10, seed=2, progress=False, **kw)
     sharded = generate_sharded(tmp_path / "sharded.h5", SerialExecutor(), shards=shards, scenarios=FAMS, count=10,
                                seed=2, progress=False, **kw)
-    assert sha(local) == sha(sharded)
-    assert sha(f"{local}.summary.json") == sha(f"{sharded}.summary.json")
+    assert sha(local) == sha(sharded.path)
+    assert sha(f"{local}.summary.json") == sha(f"{sharded.path}.summary.json")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.h5", "local.h5.summary.json", "sharded.h5",
                                                           "sharded.h5.summary.json"]  # no shard left behind
 
@@ -44,17 +50,17 @@ def test_serial_shards_give_the_local_bytes(tmp_path, shards, kw):
 def test_agree_only_with_shards_that_keep_nothing(tmp_path):
     # one window per shard: some shards keep none under --agree-only (not an error for the run)
     kw = dict(count=10, seed=0, agree_only=True, progress=False)  # the whole catalogue: 2 of 10 disagree
-    local = gen.generate_store(tmp_path / "local.h5", **kw)
-    dropped = gen.generate_store.last_summary.dropped
+    res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "local.h5", **kw))
+    dropped = res.summary.dropped
     assert dropped > 0
     sharded = generate_sharded(tmp_path / "sharded.h5", SerialExecutor(), shards=10, **kw)
-    assert sha(local) == sha(sharded) and gen.generate_store.last_summary.dropped == dropped
+    assert sha(res.path) == sha(sharded.path) and sharded.summary.dropped == dropped
 
 
 def test_interrupted_sharded_run_leaves_nothing(tmp_path, monkeypatch):
-    keep = gen.generate_store(tmp_path / "s.h5", scenarios=FAMS, count=2, seed=0, progress=False)
+    keep = local_store(tmp_path / "s.h5", scenarios=FAMS, count=2, seed=0, progress=False)
     before = keep.read_bytes()
-    real, calls = gen.simulate_window, {"n": 0}
+    real, calls = gen.to_scenario, {"n": 0}
 
     def boom(*a, **k):
         calls["n"] += 1
@@ -62,7 +68,7 @@ def test_interrupted_sharded_run_leaves_nothing(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(gen, "simulate_window", boom)
+    monkeypatch.setattr(gen, "to_scenario", boom)  # called once per window
     with pytest.raises(KeyboardInterrupt):
         generate_sharded(tmp_path / "s.h5", SerialExecutor(), shards=4, scenarios=FAMS, count=8, seed=9, progress=False)
     assert keep.read_bytes() == before
@@ -88,7 +94,7 @@ def test_ray_cli_run_is_byte_identical_to_a_local_run(tmp_path, capsys):
     import ray
 
     assert not ray.is_initialized()
-    local = gen.generate_store(tmp_path / "local.h5", scenarios=FAMS, count=16, seed=5, progress=False)
+    local = local_store(tmp_path / "local.h5", scenarios=FAMS, count=16, seed=5, progress=False)
     # the executor starts a local Ray instance (shipping the code as a cluster run does) and stops it
     rc = main(["generate", "--out", str(tmp_path / "ray.h5"), "--scenarios", FAMS, "--count", "16", "--seed", "5",
                "--executor", "ray", "--no-progress"])
@@ -126,11 +132,11 @@ def ray_session():
 def test_ray_index_range_shard_and_many_shards(tmp_path, ray_session):
     from sim.executors import RayExecutor
 
-    local = gen.generate_store(tmp_path / "local.h5", scenarios=FAMS, count=20, seed=1, index_range="3:11",
+    local = local_store(tmp_path / "local.h5", scenarios=FAMS, count=20, seed=1, index_range="3:11",
                                progress=False)
     on_ray = generate_sharded(tmp_path / "ray.h5", RayExecutor(), shards=8, scenarios=FAMS, count=20, seed=1,
                               index_range="3:11", progress=False)
-    assert sha(local) == sha(on_ray) and ray_session.is_initialized()  # a running session is left running
+    assert sha(local) == sha(on_ray.path) and ray_session.is_initialized()  # a running session is left running
 
 
 @needs_ray

@@ -11,6 +11,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from scenarios.catalogue import load_catalogue
 from sim.env import CrowdEnv
 from sim.rollout import rollout
+from stars.errors import UserError
 
 
 def make(**kw):
@@ -45,6 +46,8 @@ def test_render(tmp_path):
     count = iter(range(100))
 
     def env_fn(render_mode=None):
+        if render_mode == "human":
+            render_mode = None  # render_test reads the metadata off a "human" env; ours refuses it
         if render_mode == "rerun" and not has_rerun:
             render_mode = None  # the viz extra is optional; rgb_array is always checked
         return parallel_to_aec(make(render_mode=render_mode, rerun_path=str(tmp_path / f"r{next(count)}.rrd")))
@@ -95,25 +98,36 @@ def test_full_episode_determinism_1000_steps():
     assert not all(np.array_equal(oa[k], oc[k]) for k in oa)
 
 
-def test_bodies_never_overlap_and_limits_hold():
+# Largest overlap of two bodies (sum of radii minus centre distance) that the contact model
+# allows, from `python bench/bench_soak.py` (1e5 env steps per row over random families and a
+# family at the start-density cap; docs/simulator.md "Soak"): 7.4 cm robot-pedestrian and
+# 5.7 cm between pedestrians under the built-in policies, 10.5 / 15.4 cm when every agent asks
+# for three times its built-in command. Contacts start inside one 0.05 s physics step (a
+# closing speed of 2 m/s is 10 cm per step) and pymunk then pushes the bodies apart.
+OVERLAP_BUILTIN = 0.08
+OVERLAP_X3 = 0.16
+
+
+@pytest.mark.parametrize("scale, bound", [(1.0, OVERLAP_BUILTIN), (3.0, OVERLAP_X3)])
+def test_bodies_overlap_at_most_the_soak_bound_and_limits_hold(scale, bound):
     fam = load_catalogue()["crowd_navigation"]
-    spec = fam.sample(np.random.default_rng(3))
-    env = CrowdEnv(spec=spec, max_cycles=80)
-    env.reset(seed=0)
-    worst, prev_v = 0.0, env.vel.copy()
-    while env.agents:
-        v = env.builtin_actions()
-        env.step_array(v * 3.0)  # ask for more than allowed
-        d = np.linalg.norm(env.pos[:, None] - env.pos[None], axis=-1)
-        gap = d - env.radius[:, None] - env.radius[None]
-        np.fill_diagonal(gap, np.inf)
-        act = env.active[:, None] & env.active[None]
-        worst = min(worst, float(gap[act].min()))
-        speed = np.linalg.norm(env.vel, axis=1)
-        assert (speed <= env.max_speed + 0.35).all()  # contact impulses may add a little
-        prev_v = env.vel.copy()
-    assert worst > -0.05  # pymunk's slop allows millimetres, never a real overlap
-    assert prev_v.shape == env.vel.shape
+    worst, worst_robot = 0.0, 0.0
+    for seed in (3, 4):
+        env = CrowdEnv(spec=fam.sample(np.random.default_rng(seed)), max_cycles=80)
+        env.reset(seed=0)
+        while env.agents:
+            env.step_array(env.builtin_actions() * scale)  # x3: ask for more than allowed
+            d = np.linalg.norm(env.pos[:, None] - env.pos[None], axis=-1)
+            over = env.radius[:, None] + env.radius[None] - d
+            np.fill_diagonal(over, -np.inf)
+            act = env.active[:, None] & env.active[None]
+            worst = max(worst, float(over[act].max()))
+            worst_robot = max(worst_robot, float(over[0, 1:][act[0, 1:]].max(initial=-np.inf)))
+            speed = np.linalg.norm(env.vel, axis=1)
+            assert (speed <= env.max_speed + 0.35).all()  # contact impulses may add a little
+    assert worst_robot <= worst < bound
+    if scale > 1:
+        assert worst > 0.0  # driven hard these crowds do touch: the bound is tested, not vacuous
 
 
 def test_user_policy_replaces_builtin():
@@ -127,3 +141,32 @@ def test_user_policy_replaces_builtin():
     assert np.linalg.norm(free.tracks[0, -1, :2] - free.tracks[0, 0, :2]) > 1.5
     with pytest.raises(KeyError):
         rollout(env, policies={"nobody": lambda o: o})
+
+
+@pytest.mark.parametrize("mode", ["human", "bogus", "RGB_ARRAY"])
+def test_unknown_render_mode_is_refused(mode):
+    with pytest.raises(UserError, match="render_mode"):
+        make(render_mode=mode)
+
+
+def test_agents_missing_from_actions_keep_their_behaviour():
+    """Leaving a pedestrian out of step()'s actions (or giving None) is the same as giving it
+    its built-in action; agents that are given an action take it."""
+    kw = dict(family="frontal_approach", num_pedestrians=2, max_cycles=40)
+    a, b = CrowdEnv(**kw), CrowdEnv(**kw)
+    a.reset(seed=3)
+    b.reset(seed=3)
+    robot_cmd = np.array([0.3, 0.0], np.float32)
+    while a.agents:
+        # a: robot only (ped_0 missing, ped_1 None); b: the built-in actions given explicitly
+        oa = a.step({"robot": robot_cmd, "ped_1": None})
+        v = b.builtin_actions()
+        v[0] = robot_cmd
+        ob = b.step_array(v)
+        for da, db in zip(oa, ob, strict=True):
+            assert da.keys() == db.keys()
+            for k in da:
+                assert np.array_equal(da[k], db[k])
+    # the pedestrians walked (a missing agent no longer stands still); the robot took its command
+    assert np.linalg.norm(a.pos[1] - a.spec_now.pos[1]) > 2.0
+    assert np.allclose(a.vel[0], robot_cmd, atol=0.1)

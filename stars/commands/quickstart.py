@@ -61,7 +61,7 @@ def run(args) -> int:
 
     from evaluation.cli import evaluate
     from evaluation.experiment import Experiment
-    from sim.generate import generate_store
+    from sim.generate import GenerateConfig, generate_store
     from stars.errors import UserError
     from stars.outdir import OutDir
     from stars.train import pretrain
@@ -84,7 +84,7 @@ def run(args) -> int:
         print(f"[{time.perf_counter() - t0:6.1f}s] {m}", file=sys.stderr)
 
     say(f"generating {b['count']} synthetic windows")
-    store = generate_store(out / STORE, count=b["count"], seed=args.seed, progress=progress)
+    store = generate_store(GenerateConfig(out=out / STORE, count=b["count"], seed=args.seed, progress=progress)).path
     runs = []
     for cfg in b["configs"]:
         say(f"pretraining {cfg}")
