@@ -301,7 +301,7 @@ def add_arguments(parser):
     parser.add_argument("--split", default="test", help="split for latent use and reconstruction "
                         "(train, val, test or all; probes always use train / val / test)")
     parser.add_argument("--max-windows", type=int, default=0, help="only the first N windows (0 = all)")
-    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--batch-size", type=int, default=64, help="windows per batch")
     parser.add_argument("--seed", type=int, default=0, help="seed of the shuffle and the random weights")
     parser.add_argument("--no-random", action="store_true", help="skip the random-weights probes")
     parser.add_argument("--threads", type=int, default=None,

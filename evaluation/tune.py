@@ -30,11 +30,11 @@ def add_arguments(parser):
     parser.add_argument("--config", default="cpu-he", help="preset the search starts from")
     parser.add_argument("--trials", type=int, default=20, help="trial budget")
     parser.add_argument("--epochs", type=int, default=None, help="pretraining epochs per trial")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the search and of its pretraining runs")
     parser.add_argument("--out", required=True, help="folder for the trials' runs and best.json")
     parser.add_argument("--force", action="store_true",
                         help="search in a folder that holds other files (beside them, never over them)")
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _require_optuna():

@@ -496,6 +496,8 @@ def add_arguments(parser) -> None:
                         help="keep only windows where every pedestrian's observed label equals its cause")
     parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing --out store (only a store stars wrote) (default: off)")
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
                         help="'local' (default: this machine, --workers processes) or 'ray': index-range "
                              "shards on a Ray cluster, merged; same bytes (the ray extra; see sim.executors)")
@@ -523,6 +525,9 @@ def _float(name, v) -> float | None:
 
 
 def run(args) -> int:
+    from stars.outdir import check_output_file
+
+    check_output_file(args.out, args.force)
     gen = generate_store
     if args.executor != "local" or args.address is not None:
         from sim.executors import executor_generate

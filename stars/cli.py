@@ -39,6 +39,22 @@ VERBS: dict[str, tuple[str, str]] = {
 }
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless the text already states one."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (not action.option_strings or action.required or "default" in text.lower()
+                or isinstance(action, (argparse._HelpAction, argparse._VersionAction))
+                or action.default is argparse.SUPPRESS):
+            return text
+        if action.nargs == 0:  # a flag
+            return f"{text} (default: {'on' if action.default else 'off'})"
+        if action.default is None:
+            return f"{text} (default: none)"
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     parser = argparse.ArgumentParser(
         prog="stars",
@@ -50,7 +66,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argument
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     subparsers = {}
     for verb, (_, help_text) in VERBS.items():
-        subparsers[verb] = sub.add_parser(verb, help=help_text, description=help_text)
+        subparsers[verb] = sub.add_parser(verb, help=help_text, description=help_text,
+                                          formatter_class=DefaultsHelpFormatter)
     return parser, subparsers
 
 

@@ -190,3 +190,27 @@ class OutDir:
             _remove(p / n)
         _write_marker(p, {n: w for n, w in marker.items() if w != self.writer and (p / n).exists()})
         return gone
+
+
+def check_output_file(path, force: bool, what: str = "store") -> None:
+    """Refuse (:class:`UserError`) to replace an existing output file unless ``force``; even with
+    ``force``, only a file stars wrote (a store: an HDF5 file whose ``schema`` is ``stars.store``)
+    is replaced. Run it before the work."""
+    p = Path(path)
+    if not p.exists() or p.is_dir():
+        return  # a folder is the writers' own one-line error
+    if not force:
+        raise UserError(f"--out {p}: exists; pass --force to replace it, or choose another --out")
+    if not _is_stars_store(p):
+        raise UserError(f"--out {p}: exists and is not a {what} stars wrote, so it is not replaced "
+                        "(even with --force); move it, or choose another --out")
+
+
+def _is_stars_store(p: Path) -> bool:
+    try:
+        import h5py
+
+        with h5py.File(p, "r") as f:
+            return f.attrs.get("schema") in ("stars.store", b"stars.store")
+    except Exception:  # noqa: BLE001 - not an HDF5 file we can read: not ours
+        return False

@@ -124,6 +124,22 @@ class LineProgress(_Bar):
             self._write()
 
 
+_SILENCED = [0]
+
+
+class silenced:
+    """``with silenced():`` every bar made inside is :class:`Silent` (a verb's ``--no-progress``
+    reaching library code that shows its own bars, e.g. the store writer)."""
+
+    def __enter__(self):
+        _SILENCED[0] += 1
+        return self
+
+    def __exit__(self, *exc):
+        _SILENCED[0] -= 1
+        return False
+
+
 def progress(iterable=None, *, total: int | None = None, desc: str = "", unit: str = "it",
              enabled: bool = True, stream=None, leave: bool = False, interval: float | None = None):
     """A progress bar over ``iterable`` (or updated by hand), written to ``stream`` (stderr).
@@ -133,7 +149,7 @@ def progress(iterable=None, *, total: int | None = None, desc: str = "", unit: s
     context manager.
     """
     stream = sys.stderr if stream is None else stream
-    if not enabled:
+    if not enabled or _SILENCED[0]:
         return Silent(iterable, total)
     if is_terminal(stream):
         from tqdm import tqdm

@@ -62,16 +62,18 @@ def test_sigterm_cleans_up_like_ctrl_c(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "stars.cli", "generate", "--out", str(out / "x.h5"), "--count", "2000",
+        [sys.executable, "-m", "stars.cli", "generate", "--out", str(out / "x.h5"), "--count", "20000",
          "--workers", "1", "--seed", "0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    # wait for the progress bar: the handler is installed before the verb starts
+    # wait for the store's temporary file: the handler is installed before the verb starts, and
+    # the writer is then mid-stream (progress lines come only every 30 s off a terminal)
     deadline = time.time() + 120
     os.set_blocking(proc.stderr.fileno(), False)
     err = b""
-    while time.time() < deadline and b"%" not in err and proc.poll() is None:
-        time.sleep(0.2)
+    while time.time() < deadline and not any(out.iterdir()) and proc.poll() is None:
+        time.sleep(0.05)
         err += proc.stderr.read() or b""
+    time.sleep(0.5)
     assert proc.poll() is None, "generate ended before it could be interrupted"
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=60)

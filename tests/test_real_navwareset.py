@@ -323,7 +323,8 @@ def test_stratified_split_puts_every_scenario_and_behaviour_in_every_split(tmp_p
     for s, *_ in labels:
         write_format1(tmp_path, s, walking_rows(41))
     for extra, strat in (([], True), (["--stratify", "none"], False)):
-        assert main(["import", "navwareset", str(tmp_path), "--out", str(tmp_path / "s.h5"), "--no-labels", *extra]) == 0
+        assert main(["import", "navwareset", str(tmp_path), "--out", str(tmp_path / "s.h5"), "--no-labels", "--force",
+                     *extra]) == 0
         with Store(tmp_path / "s.h5") as st:
             cells = {}
             for i in range(len(st)):

@@ -265,7 +265,7 @@ def test_navwareset_alias_is_the_graph_label_pair(tmp_path, capsys):
     rc, out, _ = run(capsys, "import", "navwareset", src, "--out", b, "--no-labels", "--stratify", "scenario,behaviour")
     assert rc == 0 and "stratify=scenario,behaviour" in out
     assert a.read_bytes() == b.read_bytes()
-    rc, _, err = run(capsys, "import", "navwareset", src, "--out", b, "--stratify", "scene")
+    rc, _, err = run(capsys, "import", "navwareset", src, "--out", b, "--stratify", "scene", "--force")
     assert rc == 2 and "--stratify: no label 'scene' (labels: behaviour, robot_model, scenario, observed" in err
 
 

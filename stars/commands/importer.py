@@ -42,13 +42,17 @@ def _load(module_name: str):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="format", metavar="FORMAT", required=True)
     for name, (module_name, help_text) in FORMATS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=parser.formatter_class)
         module, why = _load(module_name)
         if module is None:
             p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
             p.set_defaults(_import_run=None, _import_why=why)
         else:
             module.add_arguments(p)
+            p.add_argument("--force", action="store_true",
+                           help="replace an existing --out store (only a store stars wrote) (default: off)")
+            if not any("--no-progress" in a.option_strings for a in p._actions):
+                p.add_argument("--no-progress", action="store_true", help="no progress bar (default: off)")
             p.set_defaults(_import_run=module.run, _import_why=None)
 
 
@@ -85,4 +89,11 @@ def run(args) -> int:
         from stars.commands.datadir import resolve
 
         args.dir = resolve(None, *([default] if default else []))
+    from stars.outdir import check_output_file
+    from stars.progress import silenced
+
+    check_output_file(args.out, args.force)
+    if args.no_progress:
+        with silenced():
+            return args._import_run(args)
     return args._import_run(args)
