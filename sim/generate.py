@@ -93,6 +93,9 @@ class GenerateConfig:
     """Probability of flipping each robot label."""
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
     """Train, val and test shares (split by group, with the store's rule and ``seed``)."""
+    stratify: str | None = None
+    """Labels whose classes every split holds (``stars.splits``), e.g. ``competence`` or
+    ``cause``; ``None``: the plain split by group. A whole run only (not with ``index_range``)."""
     progress: bool = True
     """Show a progress bar."""
     summary_file: bool = True
@@ -395,6 +398,14 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
     workers = plan_workers(workers, b - a)
+    strat = None
+    if cfg.stratify not in (None, "", "none"):
+        from stars.splits import Stratifier, resolve_labels
+
+        if cfg.index_range is not None:
+            raise UserError("--stratify: splits a whole run; a shard (--index-range) cannot know the other "
+                            "shards' classes (stratify after merging instead)")
+        strat = Stratifier(info, resolve_labels(info, cfg.stratify), cfg.split_fractions, seed)
 
     def windows(batches):
         for batch in batches:
@@ -423,14 +434,22 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
             results = pool.imap(_run_batch, chunks)
         else:
             results = map(worker.batch, chunks)
-        path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
-                           progress=cfg.progress, total=b - a)
+        if strat is None:
+            path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
+                               progress=cfg.progress, total=b - a)
+        else:
+            path = write_store(out, info, strat.watch(windows(results)), splits=strat.splits,
+                               progress=cfg.progress, total=b - a)
     finally:
         if pool is not None:
             pool.terminate()
             pool.join()
     if summary.windows == 0:
         raise UserError("generate: no window was kept (every window disagreed under --agree-only)")
+    if cfg.index_range is None:  # one line per label and split that lacks a class
+        from stars.splits import warn_split_gaps
+
+        warn_split_gaps(path, () if strat is None else strat.labels, cfg.split_fractions)
     summary_path = None
     if cfg.summary_file:
         summary_path = Path(str(path) + ".summary.json")
@@ -496,6 +515,9 @@ def add_arguments(parser) -> None:
                         help="keep only windows where every pedestrian's observed label equals its cause")
     parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--stratify", metavar="LABEL", default=None,
+                        help="labels whose classes every split holds, e.g. competence or cause "
+                             "(stars.splits; a whole run, not with --index-range)")
     parser.add_argument("--force", action="store_true",
                         help="replace an existing --out store (only a store stars wrote) (default: off)")
     parser.add_argument("--executor", choices=("local", "ray"), default="local",
@@ -540,7 +562,7 @@ def run(args) -> int:
         workers=_int("workers", args.workers), label_mix=args.label_mix, agree_only=args.agree_only,
         index_range=args.index_range, progress=not args.no_progress,
         scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
-        robot_label_noise=_float("robot-label-noise", args.robot_label_noise),
+        robot_label_noise=_float("robot-label-noise", args.robot_label_noise), stratify=args.stratify,
     ))
     print(res.summary.text())
     print(f"wrote {res.path} ({res.summary.windows} windows) and {res.summary_path}", file=sys.stdout)

@@ -40,6 +40,7 @@ def test_existing_store_needs_force_and_other_files_are_never_replaced(kind, tmp
     assert len(err) == 1 and "--force" in err[0] and "Traceback" not in err[0]
     assert _state(out) == before
     assert main(_argv(kind, tmp_path, out) + ["--force"]) == 0  # our own store: replaced
+    capsys.readouterr()  # (split warnings of the run)
     mine = tmp_path / "mine.h5"
     mine.write_bytes(b"not a store of stars")
     before = _state(mine)
@@ -53,3 +54,26 @@ def test_import_no_progress_writes_no_bar(tmp_path, capsys):
     assert main(_argv("import", tmp_path, tmp_path / "q.h5")) == 0
     err = capsys.readouterr().err
     assert "\r" not in err and "window/s" not in err and "writing" not in err
+
+
+def test_generate_stratify_puts_every_class_in_every_split(tmp_path, capsys):
+    import numpy as np
+
+    from stars.store import Store
+
+    out = tmp_path / "g.h5"
+    assert main(["generate", "--out", str(out), "--count", "60", "--seed", "3", "--no-progress",
+                 "--stratify", "competence"]) == 0
+    with Store(out) as st:
+        comp = st.graph_label_array("competence")
+        splits = st.splits
+        for s in ("train", "val", "test"):
+            assert set(np.unique(comp[splits == s]).tolist()) == {0, 1}, s
+    again = tmp_path / "again.h5"
+    assert main(["generate", "--out", str(again), "--count", "60", "--seed", "3", "--no-progress",
+                 "--stratify", "competence"]) == 0
+    assert out.read_bytes() == again.read_bytes()
+    capsys.readouterr()
+    assert main(["generate", "--out", str(tmp_path / "s.h5"), "--count", "60", "--index-range", "0:30",
+                 "--stratify", "competence", "--no-progress"]) == 2
+    assert "--stratify" in capsys.readouterr().err
