@@ -77,3 +77,15 @@ def test_generate_stratify_puts_every_class_in_every_split(tmp_path, capsys):
     assert main(["generate", "--out", str(tmp_path / "s.h5"), "--count", "60", "--index-range", "0:30",
                  "--stratify", "competence", "--no-progress"]) == 2
     assert "--stratify" in capsys.readouterr().err
+
+
+def test_merge_refuses_an_existing_out_without_force(tmp_path, capsys):
+    a = tmp_path / "a.h5"
+    assert main(_argv("generate", tmp_path, a)) == 0
+    out = tmp_path / "m.h5"
+    assert main(["merge", str(a), "--out", str(out), "--no-progress"]) == 0
+    before = _state(out)
+    capsys.readouterr()
+    assert main(["merge", str(a), "--out", str(out), "--no-progress"]) == 2
+    assert "--force" in capsys.readouterr().err and _state(out) == before
+    assert main(["merge", str(a), "--out", str(out), "--no-progress", "--force"]) == 0

@@ -26,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default=None, help="train,val,test fractions of groups (assign anew)")
     parser.add_argument("--split-method", choices=("exact", "hash"), default=None,
                         help="group split rule when assigning anew")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing --out store (only a store stars wrote)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def parse_seed(text: str | None, what: str) -> int | None:
@@ -46,8 +49,11 @@ def run(args) -> int:
 
     fractions = parse_fractions(args.split, "--split") if args.split is not None else None
     seed = parse_seed(args.split_seed, "--split-seed")
+    from stars.outdir import check_output_file
+
+    check_output_file(args.out, args.force)
     out = merge_stores(args.shards, args.out, split_fractions=fractions, seed=seed,
-                       split_method=args.split_method, progress=True)
+                       split_method=args.split_method, progress=not args.no_progress)
     with Store(out) as st:
         print(f"merged {len(args.shards)} stores into {out}: {len(st)} windows, "
               f"{len(st.group_names)} groups of {st.info.name!r}")
