@@ -7,8 +7,25 @@ Set ``HYPOTHESIS_PROFILE=explore`` to search with fresh random examples (and mor
 
 import os
 
+import pytest
 from hypothesis import settings
 
 settings.register_profile("default", derandomize=True, deadline=None)
 settings.register_profile("explore", max_examples=500, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+@pytest.fixture(scope="session")
+def pipeline_inputs(tmp_path_factory):
+    """The small synthetic CSV / NavWareSet / ETH-UCY inputs of the pipeline fixtures, written
+    afresh (tests/fixtures/pipeline/make_fixtures.py)."""
+    import importlib.util
+    from pathlib import Path
+
+    here = Path(__file__).parent / "fixtures" / "pipeline" / "make_fixtures.py"
+    spec = importlib.util.spec_from_file_location("pipeline_fixtures_inputs", here)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    root = tmp_path_factory.mktemp("pipeline-inputs")
+    mod.write_inputs(root)
+    return root

@@ -183,7 +183,6 @@ def test_real_data_folder_defaults_to_the_shared_data_on_the_command_line(tmp_pa
 # --------------------------------------------------------------------------- numeric options (issue 16 item 7)
 
 
-INPUTS = __import__("pathlib").Path(__file__).parent / "fixtures" / "pipeline" / "inputs"
 BAD_NUMBERS = [
     (fmt, option, value, why)
     for fmt in ("csv", "navwareset", "eth-ucy")
@@ -202,8 +201,8 @@ BAD_NUMBERS = [
 
 
 @pytest.mark.parametrize("fmt, option, value, why", BAD_NUMBERS)
-def test_bad_numeric_options_are_one_line_errors(tmp_path, capsys, fmt, option, value, why):
-    src = {"csv": INPUTS / "crowd.csv", "navwareset": INPUTS / "navwareset", "eth-ucy": INPUTS / "eth_ucy"}[fmt]
+def test_bad_numeric_options_are_one_line_errors(pipeline_inputs, tmp_path, capsys, fmt, option, value, why):
+    src = {"csv": pipeline_inputs / "crowd.csv", "navwareset": pipeline_inputs / "navwareset", "eth-ucy": pipeline_inputs / "eth_ucy"}[fmt]
     rc, _, err = run(capsys, "import", fmt, src, "--out", tmp_path / "o.h5", f"{option}={value}")
     line = one_line_error(err)
     assert rc == 2 and why in line and (option in line or option == "--rate"), line
@@ -211,10 +210,10 @@ def test_bad_numeric_options_are_one_line_errors(tmp_path, capsys, fmt, option, 
 
 
 @pytest.mark.parametrize("fmt", ["navwareset", "eth-ucy"])
-def test_a_padded_window_over_the_budget_is_one_line(tmp_path, capsys, fmt):
+def test_a_padded_window_over_the_budget_is_one_line(pipeline_inputs, tmp_path, capsys, fmt):
     # a recording shorter than the window gives one padded window of T steps: 1e9 s would be
     # 5e9 steps per agent; refused by the agent-step budget instead of a numpy MemoryError
-    src = INPUTS / ("navwareset" if fmt == "navwareset" else "eth_ucy")
+    src = pipeline_inputs / ("navwareset" if fmt == "navwareset" else "eth_ucy")
     rc, _, err = run(capsys, "import", fmt, src, "--out", tmp_path / "o.h5", "--window", "1e9")
     assert rc == 2 and "over the budget of 1e+07; use a shorter --window" in one_line_error(err)
     assert list(tmp_path.iterdir()) == []

@@ -24,8 +24,6 @@ from stars.splits import (
 )
 from stars.store import SPLITS, Store, assign_splits
 
-INPUTS = Path(__file__).parent / "fixtures" / "pipeline" / "inputs"
-
 
 def by_group(groups, splits):
     out: dict[str, set] = {}
@@ -258,8 +256,8 @@ def test_csv_split_column_and_stratify_conflict(tmp_path, capsys):
 # --------------------------------------------------------------------------- the real-data importers
 
 
-def test_navwareset_alias_is_the_graph_label_pair(tmp_path, capsys):
-    src = INPUTS / "navwareset"
+def test_navwareset_alias_is_the_graph_label_pair(pipeline_inputs, tmp_path, capsys):
+    src = pipeline_inputs / "navwareset"
     a, b = tmp_path / "a.h5", tmp_path / "b.h5"
     assert run(capsys, "import", "navwareset", src, "--out", a, "--no-labels")[0] == 0
     rc, out, _ = run(capsys, "import", "navwareset", src, "--out", b, "--no-labels", "--stratify", "scenario,behaviour")
@@ -269,8 +267,8 @@ def test_navwareset_alias_is_the_graph_label_pair(tmp_path, capsys):
     assert rc == 2 and "--stratify: no label 'scene' (labels: behaviour, robot_model, scenario, observed" in err
 
 
-def test_eth_ucy_stratify_by_the_observed_label(tmp_path, capsys):
-    rc, out, _ = run(capsys, "import", "eth-ucy", INPUTS / "eth_ucy", "--out", tmp_path / "e.h5",
+def test_eth_ucy_stratify_by_the_observed_label(pipeline_inputs, tmp_path, capsys):
+    rc, out, _ = run(capsys, "import", "eth-ucy", pipeline_inputs / "eth_ucy", "--out", tmp_path / "e.h5",
                      "--stratify", "observed", "--window", 4)
     assert rc == 0 and "stratify=observed" in out
     with Store(tmp_path / "e.h5") as s:
