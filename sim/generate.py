@@ -446,10 +446,7 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
             pool.join()
     if summary.windows == 0:
         raise UserError("generate: no window was kept (every window disagreed under --agree-only)")
-    if cfg.index_range is None:  # one line per label and split that lacks a class
-        from stars.splits import warn_split_gaps
 
-        warn_split_gaps(path, () if strat is None else strat.labels, cfg.split_fractions)
     summary_path = None
     if cfg.summary_file:
         summary_path = Path(str(path) + ".summary.json")
@@ -555,7 +552,7 @@ def run(args) -> int:
         from sim.executors import executor_generate
 
         gen = executor_generate(args.executor, args.address)
-    res = gen(GenerateConfig(
+    cfg = GenerateConfig(
         out=args.out, scenarios=args.scenarios,
         count=None if args.count is None else _int("count", args.count), seed=_int("seed", args.seed),
         rate=_float("rate", args.rate), window=_float("window", args.window),
@@ -563,7 +560,15 @@ def run(args) -> int:
         index_range=args.index_range, progress=not args.no_progress,
         scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
         robot_label_noise=_float("robot-label-noise", args.robot_label_noise), stratify=args.stratify,
-    ))
+    )
+    res = gen(cfg)
+    if cfg.index_range is None:  # one line per label and split that lacks a class
+        from stars.splits import resolve_labels, warn_split_gaps
+        from stars.store import Store
+
+        with Store(res.path) as st:
+            stratified = resolve_labels(st.info, cfg.stratify) if cfg.stratify else ()
+        warn_split_gaps(res.path, stratified, cfg.split_fractions)
     print(res.summary.text())
     print(f"wrote {res.path} ({res.summary.windows} windows) and {res.summary_path}", file=sys.stdout)
     return 0
