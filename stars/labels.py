@@ -531,9 +531,14 @@ class RobotLabelParams:
     """A robot that travels less than this shows no intention."""
 
     def __post_init__(self):
-        for k, v in asdict(self).items():
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"RobotLabelParams.{k}: must be a finite number >= 0, got {v}")
+        check_thresholds(self)
+
+
+def check_thresholds(params, skip=()) -> None:
+    """Every field of a thresholds dataclass (but ``skip``) is a finite number >= 0 (ValueError)."""
+    for k, v in asdict(params).items():
+        if k not in skip and not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{type(params).__name__}.{k}: must be a finite number >= 0, got {v}")
 
 
 def _check_goal(goal) -> np.ndarray:

@@ -26,12 +26,12 @@ steps (close, aligned, behind) with all of the leader's earlier positions.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from stars.errors import RecordError
-from stars.labels import _held_heading, _longest_run, _velocity, _wrap
+from stars.labels import _held_heading, _longest_run, _velocity, _wrap, check_thresholds
 from stars.vocab import SAME_GROUP
 
 FOLLOWS = "follows"
@@ -78,9 +78,7 @@ class PairLabelParams:
     """Total slow time with j near and ahead of i, needed besides j's crossing."""
 
     def __post_init__(self):
-        for k, v in asdict(self).items():
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"PairLabelParams.{k}: must be a finite number >= 0, got {v}")
+        check_thresholds(self)
         if not self.group_min_share <= 1:
             raise ValueError(f"PairLabelParams.group_min_share: must be at most 1, got {self.group_min_share}")
 

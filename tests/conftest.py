@@ -19,13 +19,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 def pipeline_inputs(tmp_path_factory):
     """The small synthetic CSV / NavWareSet / ETH-UCY inputs of the pipeline fixtures, written
     afresh (tests/fixtures/pipeline/make_fixtures.py)."""
-    import importlib.util
-    from pathlib import Path
+    from fixtures import maker
 
-    here = Path(__file__).parent / "fixtures" / "pipeline" / "make_fixtures.py"
-    spec = importlib.util.spec_from_file_location("pipeline_fixtures_inputs", here)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     root = tmp_path_factory.mktemp("pipeline-inputs")
-    mod.write_inputs(root)
+    maker("pipeline").write_inputs(root)
     return root

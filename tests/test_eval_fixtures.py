@@ -3,16 +3,14 @@ before it (`tests/fixtures/evaluation/make_fixtures.py`)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from fixtures import maker
 
 HERE = Path(__file__).parent / "fixtures" / "evaluation"
-_spec = importlib.util.spec_from_file_location("evaluation_fixtures", HERE / "make_fixtures.py")
-fx = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fx)
+fx = maker("evaluation")
 EXPECTED = json.loads((HERE / "expected.json").read_text())
 
 

@@ -3,16 +3,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fixtures import maker
 
 HERE = Path(__file__).parent / "fixtures" / "sim"
-_spec = importlib.util.spec_from_file_location("sim_fixtures", HERE / "make_fixtures.py")
-fx = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fx)
+fx = maker("sim")
 EXPECTED = np.load(HERE / "trajectories.npz")
 ATOL_M = 1e-6
 """Positions and headings agree to a micrometre (float summation order may differ)."""
