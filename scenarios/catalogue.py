@@ -42,10 +42,19 @@ At this density the sampler still places everyone apart and contacts stay within
 denser starts begin overlapped (tens of centimetres) and a packed box pushes bodies through
 walls (measured in docs/simulator.md)."""
 
-_TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians"}
+_TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians", "weight"}
 _WINDOW_KEYS = {"length", "rate"}
 _ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
-_GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name"}
+_GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name",
+               "leader", "link", "pause", "yield_to_pedestrian"}
+LINKS = ("beside", "behind", "queue")
+"""How a linked group's pedestrians move with their leaders (``link`` key; docs/simulator.md,
+"Context families"): ``beside`` keeps the offset it starts at from its leader (a group in
+formation: the leader's sidestep or stop moves it too), ``behind`` keeps a gap behind its leader
+(a companion following), ``queue`` chains the group: its first pedestrian keeps a gap behind
+the leader, each next one behind the one before it."""
+LINK_CODE = {"beside": 1, "behind": 2, "queue": 2}
+"""``EpisodeSpec.link`` codes (0: no leader); a queue is a chain of ``behind`` links."""
 _REGION_KINDS = {"rect", "ring", "robot_relative", "antipode", "offset"}
 
 
@@ -223,6 +232,19 @@ class GroupSpec:
     focus: bool = True
     """Whether the group takes the window's focus intent (balanced label mixes) when it allows it."""
     name: str = ""
+    leader: str = ""
+    """Context: ``""`` (none), ``"first"`` (the group's first pedestrian leads the others) or the
+    name of the group whose pedestrians lead this one's; linked pedestrians ignore the robot,
+    move with their leader (``link``) and take its label (docs/labels.md, "Context labels")."""
+    link: str = "beside"
+    """How linked pedestrians move with their leader: one of :data:`LINKS`."""
+    pause: tuple[float, float, float, float, float] | None = None
+    """``(chance, at_min, at_max, seconds_min, seconds_max)``: a not_consider pedestrian of the
+    group stops once, for a reason other than the robot, with this chance, at a time drawn from
+    ``at`` (postponed while the robot is near), for ``seconds``; ``None``: never."""
+    yield_to_pedestrian: tuple[str, float] | None = None
+    """``(group, share)``: this share of the group's not_consider pedestrians give way to the
+    first pedestrian of ``group`` instead (yield toward a person; not_consider toward the robot)."""
 
 
 @dataclass(frozen=True)
@@ -240,6 +262,9 @@ class Family:
     """Recording rate, Hz."""
     reference: str = ""
     path: str = ""
+    weight: float = 1.0
+    """Weight of the family in the draw among the families that can express a window's focus
+    intent (the default mix makes the one-pedestrian families rare this way)."""
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -264,18 +289,34 @@ class Family:
         Mid-range group counts; a focus group that allows ``focus`` takes it, every other group
         its mixture times ``mode_weights`` (as in :meth:`sample`).
         """
-        out = np.zeros(len(ACTIONS))
+        share = []  # per group: its pedestrians' expected label shares
         for g in self.groups:
-            c = (g.count[0] + g.count[1]) / 2
             if focus is not None and g.focus and g.modes.get(focus, 0) > 0:
-                out[ACTIONS.index(focus)] += c
+                share.append(np.eye(len(ACTIONS))[ACTIONS.index(focus)])
                 continue
             w = np.array([g.modes.get(m, 0.0) * (1.0 if mode_weights is None else mode_weights.get(m, 0.0))
                           for m in ACTIONS])
             if w.sum() <= 0:
                 w = np.array([g.modes.get(m, 0.0) for m in ACTIONS])
-            out += c * w / max(w.sum(), 1e-12)
+            share.append(w / max(w.sum(), 1e-12))
+        out = np.zeros(len(ACTIONS))
+        for k, g in enumerate(self.groups):
+            # a group led by another takes its leaders' labels (a chain: the first leader's)
+            out += (g.count[0] + g.count[1]) / 2 * share[self.lead_group(k)]
         return out
+
+    def group_index(self, name: str) -> int:
+        """Index of the group called ``name``."""
+        return next(k for k, g in enumerate(self.groups) if g.name == name)
+
+    def lead_group(self, k: int) -> int:
+        """The group whose labels group ``k``'s pedestrians take: itself, or the end of its
+        chain of named leaders (validated acyclic on load)."""
+        for _ in range(len(self.groups)):
+            if self.groups[k].leader in ("", "first"):
+                return k
+            k = self.group_index(self.groups[k].leader)
+        raise AssertionError("leader cycle")
 
     def sample(self, rng: np.random.Generator, focus: str | None = None,
                mode_weights: dict[str, float] | None = None,
@@ -338,17 +379,68 @@ class Family:
             waypoints[i] = np.array(pts)
         is_robot = np.arange(n) == 0
         style = {k: float(rng.uniform(*getattr(r, k))) for k in ("clearance", "hesitation", "jerkiness")}
+        context = self._context(rng, counts, np.array(modes, np.int64), np.array(pos, float))
         return EpisodeSpec(
             family=self.name, layout=self.layout.name, walls=self.layout.walls.copy(),
             pos=np.array(pos, float), waypoints=waypoints, speed=np.array(speed, float),
             radius=np.array(radius, float), mass=np.where(is_robot, ROBOT_MASS, PED_MASS),
             max_speed=np.where(is_robot, 1.2 * np.array(speed), np.maximum(1.9, 1.4 * np.array(speed))),
             max_accel=np.where(is_robot, ROBOT_MAX_ACCEL, PED_MAX_ACCEL),
-            delay=np.array(delay, float), modes=np.array(modes, np.int64),
+            delay=np.array(delay, float), modes=context["modes"],
             group=np.array(group_of, np.int64), style=style,
+            leader=context["leader"], link=context["link"], yield_target=context["yield_target"],
+            pause=context["pause"],
             focus=-1 if focus is None else ACTIONS.index(focus),
             noise_seed=int(rng.integers(2**63 - 1)), window=self.window, rate=self.rate,
         )
+
+    def _context(self, rng: np.random.Generator, counts: list[int], modes: np.ndarray,
+                 pos: np.ndarray) -> dict:
+        """Leaders, links, non-robot pauses and yields toward a pedestrian of one episode
+        (``pos``: the start positions, which order a queue).
+
+        Draws from ``rng`` only for groups with a ``pause`` or ``yield_to_pedestrian`` key (so
+        families without them sample exactly as before). Linked pedestrians' modes become
+        not_consider: they ignore the robot and move with their leader.
+        """
+        n = len(modes)
+        leader, link = np.full(n, -1, np.int64), np.zeros(n, np.int64)
+        target, pause = np.zeros(n, np.int64), np.full((n, 2), np.nan)
+        first = 1 + np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        nc, yd = ACTIONS.index("not_consider"), ACTIONS.index("yield")
+        for k, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
+            idx = first[k] + np.arange(c)
+            if g.leader and c:
+                if g.leader == "first":
+                    heads, members = idx[:1], idx[1:]
+                else:
+                    lk = self.group_index(g.leader)
+                    heads, members = first[lk] + np.arange(counts[lk]), idx
+                if len(heads) and len(members):
+                    if g.link == "queue":  # each behind the one before it, the first behind a head,
+                        # in order of start distance from the head
+                        d = np.linalg.norm(pos[members] - pos[heads[0]], axis=1)
+                        chain = members[np.argsort(d, kind="stable")]
+                        leader[chain] = np.concatenate([heads[:1], chain[:-1]])
+                    else:
+                        leader[members] = heads[np.arange(len(members)) % len(heads)]
+                    link[members] = LINK_CODE[g.link]
+                    modes[members] = nc
+            free = idx[(leader[idx] < 0) & (modes[idx] == nc)]
+            if g.yield_to_pedestrian is not None and len(free):
+                lk = self.group_index(g.yield_to_pedestrian[0])
+                hit = rng.random(len(free)) < g.yield_to_pedestrian[1]
+                if counts[lk]:
+                    modes[free[hit]] = yd
+                    target[free[hit]] = first[lk]
+                    free = free[~hit]
+            if g.pause is not None and len(free):
+                chance, a0, a1, s0, s1 = g.pause
+                u = rng.random((len(free), 3))
+                hit = u[:, 0] < chance
+                pause[free[hit], 0] = (a0 + (a1 - a0) * u[:, 1])[hit]
+                pause[free[hit], 1] = (s0 + (s1 - s0) * u[:, 2])[hit]
+        return {"modes": modes, "leader": leader, "link": link, "yield_target": target, "pause": pause}
 
 
 @dataclass
@@ -381,6 +473,23 @@ class EpisodeSpec:
     """Seed of the behaviours' noise stream (drawn per agent and step, whatever the modes)."""
     window: float = 8.0
     rate: float = 5.0
+    leader: np.ndarray | None = None
+    """``[N]`` the agent each pedestrian moves with (``-1``: none; context families)."""
+    link: np.ndarray | None = None
+    """``[N]`` how it moves with its leader: 0 none, 1 beside (keeps its offset), 2 behind."""
+    yield_target: np.ndarray | None = None
+    """``[N]`` whom a yield-mode pedestrian gives way to: 0 the robot, ``j >= 1`` pedestrian ``j``."""
+    pause: np.ndarray | None = None
+    """``[N, 2]`` (earliest start s, seconds) of a stop not caused by the robot; NaN: none."""
+
+    def context(self) -> dict[str, np.ndarray]:
+        """``leader, link, yield_target, pause`` with their defaults filled in (no context)."""
+        n = self.num_agents
+        return {"leader": np.full(n, -1, np.int64) if self.leader is None else np.asarray(self.leader, np.int64),
+                "link": np.zeros(n, np.int64) if self.link is None else np.asarray(self.link, np.int64),
+                "yield_target": (np.zeros(n, np.int64) if self.yield_target is None
+                                 else np.asarray(self.yield_target, np.int64)),
+                "pause": np.full((n, 2), np.nan) if self.pause is None else np.asarray(self.pause, float)}
 
     @property
     def num_agents(self) -> int:
@@ -404,13 +513,19 @@ class EpisodeSpec:
 def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     key = f"pedestrians[{i}]"
     _check_keys(where, key, g, _GROUP_KEYS)
-    for req in ("count", "start", "goal", "modes"):
+    led = g.get("leader", "")
+    if not isinstance(led, str):
+        _fail(where, f"{key}.leader", f"expected \"first\" or a group's name, got {led!r}")
+    for req in ("count", "start", "goal") + (() if led not in ("", "first") else ("modes",)):
         if req not in g:
             _fail(where, f"{key}.{req}", "missing")
     count = _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
     start = _region(where, f"{key}.start", g["start"], goal=False)
     goal = _region(where, f"{key}.goal", g["goal"], goal=True)
-    modes = g["modes"]
+    modes = g.get("modes", {"not_consider": 1.0})
+    if led not in ("", "first") and modes != {"not_consider": 1.0}:
+        _fail(where, f"{key}.modes", f"a group led by {led!r} takes its leaders' labels; "
+              "leave modes out (its pedestrians ignore the robot)")
     _check_keys(where, f"{key}.modes", modes, set(ACTIONS))
     weights = {m: _number(where, f"{key}.modes.{m}", w, 0.0) for m, w in modes.items()}
     if sum(weights.values()) <= 0:
@@ -440,6 +555,32 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     focus = g.get("focus", True)
     if not isinstance(focus, bool):
         _fail(where, f"{key}.focus", f"expected true or false, got {focus!r}")
+    if led not in ("", "first"):
+        if g.get("focus", False):
+            _fail(where, f"{key}.focus", f"a group led by {led!r} takes its leaders' labels, not the focus")
+        focus = False
+    link = g.get("link", "beside")
+    if link not in LINKS:
+        _fail(where, f"{key}.link", f"expected one of {', '.join(LINKS)}, got {link!r}")
+    if "link" in g and not led:
+        _fail(where, f"{key}.link", "a link needs a leader (leader = \"first\" or a group's name)")
+    pause = None
+    if "pause" in g:
+        pz = g["pause"]
+        _check_keys(where, f"{key}.pause", pz, {"chance", "at", "seconds"})
+        for req in ("chance", "seconds"):
+            if req not in pz:
+                _fail(where, f"{key}.pause.{req}", "missing")
+        at = _range(where, f"{key}.pause.at", pz.get("at", [0.0, 0.0]), 0.0, 600.0)
+        sec = _range(where, f"{key}.pause.seconds", pz["seconds"], 0.1, 600.0)
+        pause = (_number(where, f"{key}.pause.chance", pz["chance"], 0.0, 1.0), *at, *sec)
+    ytp = None
+    if "yield_to_pedestrian" in g:
+        yt = g["yield_to_pedestrian"]
+        _check_keys(where, f"{key}.yield_to_pedestrian", yt, {"group", "share"})
+        if not isinstance(yt.get("group"), str):
+            _fail(where, f"{key}.yield_to_pedestrian.group", "expected a group's name")
+        ytp = (yt["group"], _number(where, f"{key}.yield_to_pedestrian.share", yt.get("share", 1.0), 0.0, 1.0))
     _check_density(where, key, count[1], start)
     for part, reg in (("start", start), ("goal", goal)):
         pts = reg.corners(robot_start=r_start, robot_dir=r_dir)
@@ -448,7 +589,31 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
             _fail(where, f"{key}.{part}", f"region reaches outside the {layout.name!r} layout's free "
                   f"space (point {np.round(bad, 2).tolist()})")
     return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
-                     via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")))
+                     via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")),
+                     leader=led, link=link, pause=pause, yield_to_pedestrian=ytp)
+
+
+def _check_context(where: str, groups: tuple[GroupSpec, ...]):
+    """Leaders and yield targets name existing groups, once each; chains of leaders end."""
+    names = [g.name for g in groups]
+    for i, g in enumerate(groups):
+        for what, ref in (("leader", g.leader), ("yield_to_pedestrian.group",
+                                                 g.yield_to_pedestrian[0] if g.yield_to_pedestrian else "")):
+            if not ref or (what == "leader" and ref == "first"):
+                continue
+            if names.count(ref) != 1:
+                _fail(where, f"pedestrians[{i}].{what}", f"expected the name of one other group, got {ref!r} "
+                      f"(groups: {', '.join(repr(n) for n in names)})")
+            if ref == g.name:
+                _fail(where, f"pedestrians[{i}].{what}", f"a group cannot name itself ({ref!r}); "
+                      "use leader = \"first\" for a group led by its first pedestrian")
+    for i, g in enumerate(groups):
+        seen, k = {i}, i
+        while groups[k].leader not in ("", "first"):
+            k = names.index(groups[k].leader)
+            if k in seen:
+                _fail(where, f"pedestrians[{i}].leader", "leaders form a cycle")
+            seen.add(k)
 
 
 def start_area(region: Region) -> float | None:
@@ -540,14 +705,16 @@ def parse_family(data: dict, where: str, default_name: str = "") -> Family:
     if not isinstance(peds, list) or not peds:
         _fail(where, "pedestrians", "expected at least one [[pedestrians]] group")
     groups = tuple(_parse_group(where, i, g, layout, rs, r_dir) for i, g in enumerate(peds))
+    _check_context(where, groups)
     if sum(g.count[1] for g in groups) < 1:
         _fail(where, "pedestrians", "the groups' counts allow no pedestrian at all")
     desc = data.get("description", "")
     ref = data.get("reference", "")
     if not isinstance(desc, str) or not isinstance(ref, str):
         _fail(where, "description", "expected a string")
+    weight = _number(where, "weight", data.get("weight", 1.0), 0.0, 1e6)
     return Family(name=name, description=desc, layout=layout, robot=robot, groups=groups,
-                  window=length, rate=rate, reference=ref, path=where)
+                  window=length, rate=rate, reference=ref, path=where, weight=weight)
 
 
 def check_rate(rate, where: str) -> float:
@@ -641,7 +808,12 @@ def focus_weights(families: list[Family], label_mix: dict[str, float]) -> dict[s
     cols = []
     for m in names:
         ks = [f for f in families if any(g.focus and g.modes.get(m, 0) > 0 for g in f.groups)]
-        cols.append(np.mean([f.expected_counts(m, label_mix) for f in ks], axis=0))
+        w = np.array([f.weight for f in ks], float)
+        rows = [f.expected_counts(m, label_mix) for f in ks]
+        if np.all(w == w[0]) or w.sum() <= 0:  # as the family draw: uniform
+            cols.append(np.mean(rows, axis=0))
+        else:
+            cols.append(np.average(rows, axis=0, weights=w))
     a = np.stack(cols, 1)
     t = np.array([max(float(label_mix.get(m, 0.0)), 0.0) for m in ACTIONS])
     p, _ = nnls(a, t / max(t.sum(), 1e-12))

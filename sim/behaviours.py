@@ -139,6 +139,22 @@ class CrowdBehaviour:
         self._over_ahead = p.overtake_ahead + self.radius + r0
         self._over_lane = p.overtake_lane + self.radius + r0
         self._avoid_behind = p.avoid_behind + self.radius + r0
+        # context (docs/simulator.md, "Context families"): leaders, links, pauses, yield targets
+        ctx = [s.context() for s in specs]
+        self.leader = np.stack([c["leader"] for c in ctx])
+        self.link = np.stack([c["link"] for c in ctx])
+        self.yield_target = np.stack([c["yield_target"] for c in ctx])
+        self.pause_at = np.stack([c["pause"][:, 0] for c in ctx])
+        self.pause_len = np.stack([c["pause"][:, 1] for c in ctx])
+        self.pause_left = np.zeros((b, n))
+        self.paused = np.zeros((b, n), bool)  # the pause began
+        self.offset = None  # beside links: the offset from the leader, fixed at the first step
+        self._has_link = bool((self.link > 0).any())
+        self._has_pause = bool(np.isfinite(self.pause_at).any())
+        self._has_ped_yield = bool((self.yield_target > 0).any())
+        self._lead = np.maximum(self.leader, 0)
+        self._rows = np.arange(b)[:, None]
+        self.goals = np.stack([np.asarray(s.goal, float) for s in specs])
 
     @property
     def engaged(self) -> np.ndarray:
@@ -302,12 +318,17 @@ class CrowdBehaviour:
         if final is None:
             final = self._ones
         v, v0, f_wall, goal = self._walker(pos, vel, target, active, None, self._gain, final, geom)
+        v_link_social = v - v0 if self._has_link else None  # linked pedestrians' social terms
         v[:, 0] = self._robot(pos, vel, active, noise, uniform, goal, f_wall,
                               pairs.nd[:, 0, 1:] if pairs.dense else None)
         if self._has[AVOID]:
             v = self._avoid(v, pos, target, active & robot_on, rp, rh, rn, along, lat, dist)
         if self._has[YIELD]:
-            v = self._yield(v, active & robot_on, along, dist)
+            if self._has_ped_yield:  # some give way to a pedestrian: its position and heading
+                along_y, dist_y, on_y = self._yield_geometry(pos, vel, active, along, dist, robot_on)
+                v = self._yield(v, active & on_y, along_y, dist_y)
+            else:
+                v = self._yield(v, active & robot_on, along, dist)
         if self._has[FOLLOW] or self._has[OVERTAKE]:
             # the social terms from other pedestrians and walls (the walker minus its goal term)
             v_social = v - v0
@@ -315,6 +336,11 @@ class CrowdBehaviour:
                 v = self._follow(v, v_social, pos, active & robot_on, rp, rv, rh, dist)
             if self._has[OVERTAKE]:
                 v = self._overtake(v, v_social, active & robot_on, rh, rn, r_speed, along, lat)
+
+        if self._has_pause:
+            v = self._pause(v, active, dist, along)
+        if self._has_link:
+            v = self._links(v, v_link_social, pos, vel, active)
 
         self.t += self.dt
         # pedestrians' own small correlated noise
@@ -369,6 +395,61 @@ class CrowdBehaviour:
         v_aim = _unit(aim - pos)[0] * self.speed[..., None]
         v_behind = np.where(beside[..., None], v_aim, v_edge) + (v - e_goal * self.speed[..., None])
         return np.where(behind_on[..., None], v_behind, out)
+
+    def _yield_geometry(self, pos, vel, active, along, dist, robot_on):
+        """``(along, dist, on)`` of each pedestrian toward whom it gives way: the robot's
+        (given), or, where ``yield_target`` names a pedestrian ``j``, ``j``'s: along ``j``'s
+        direction of travel (its goal direction while it stands), ``j`` in the scene."""
+        j = np.maximum(self.yield_target, 0)
+        pj, vj = pos[self._rows, j], vel[self._rows, j]
+        d, sp = _unit(vj)
+        d = np.where((sp > 0.15)[..., None], d, _unit(self._goal_of(j) - pj)[0])
+        rel = pos - pj
+        along_j = (rel * d).sum(-1)
+        dist_j = _norm(rel)
+        ped = self.yield_target > 0
+        return (np.where(ped, along_j, along), np.where(ped, dist_j, dist),
+                np.where(ped, active[self._rows, j], robot_on))
+
+    def _goal_of(self, j):
+        """``[B, N, 2]`` the goal (last waypoint) of agent ``j[b, i]``."""
+        return self.goals[self._rows, j]
+
+    def _pause(self, v, active, dist, along):
+        """A stop for a reason other than the robot: once, from ``pause_at`` on (postponed while
+        the robot is within ``pause_clear`` and has not passed), for ``pause_len`` seconds."""
+        p = self.p
+        clear = (dist > p.pause_clear) | (along < -p.yield_release)
+        start = (~self.paused & active & (self.t >= self.pause_at) & clear
+                 & (self.modes == NOT_CONSIDER) & (self.leader < 0))
+        if start.any():
+            self.paused |= start
+            self.pause_left = np.where(start, self.pause_len, self.pause_left)
+        on = self.pause_left > 0
+        if not on.any():
+            return v
+        self.pause_left = np.where(on, self.pause_left - self.dt, self.pause_left)
+        return np.where(on[..., None], v * p.yield_speed, v)
+
+    def _links(self, v, v_social, pos, vel, active):
+        """Linked pedestrians move with their leader: ``beside`` keeps the start offset (its
+        length capped at ``link_max_offset``), ``behind`` a gap behind it; at the leader's velocity
+        plus a pull to that place, plus their own social terms. A pedestrian whose leader is
+        not in the scene walks on by itself."""
+        p = self.p
+        lead = self._lead
+        lp, lv = pos[self._rows, lead], vel[self._rows, lead]
+        on = (self.link > 0) & active & active[self._rows, lead]
+        if self.offset is None:
+            off = pos - lp
+            n = _norm(off)
+            self.offset = off * np.minimum(1.0, p.link_max_offset / np.maximum(n, 1e-9))[..., None]
+        u, dn = _unit(lp - pos)
+        gap = p.link_gap + self.radius + self.radius[self._rows, lead]
+        behind = lp - gap[..., None] * u
+        anchor = np.where((self.link == 1)[..., None], lp + self.offset, behind)
+        v_l = lv + p.link_gain * (anchor - pos) + v_social
+        return np.where(on[..., None], v_l, v)
 
     def _yield(self, v, active, along, dist):
         """yield: slow to a near stop while the robot approaches and passes."""

@@ -137,6 +137,9 @@ class WindowSettings:
     """Drop windows where some pedestrian's observed label differs from its cause."""
     robot_label_noise: float = 0.0
     """Probability of flipping each robot label (mimics subjective ratings)."""
+    pair_labels: bool = False
+    """Some family has context (leaders, pedestrian yield targets, pauses): the store carries the
+    behaviour model's pair labels and their observed counterparts (``sim.context``)."""
 
     @property
     def steps(self) -> int:
@@ -173,6 +176,20 @@ def parse_label_mix(text: str | dict | None) -> tuple[tuple[str, float], ...] | 
     return tuple((m, out.get(m, 0.0)) for m in ACTIONS)
 
 
+def pair_label_vocabs() -> dict[str, tuple[str, ...]]:
+    """The pair labels of a store with context families: the behaviour model's (``same_group``,
+    ``follows``, ``yields_to``) and the observed ones (``observed_<name>``), each ("no", "yes")."""
+    from stars.pair_labels import PAIR_LABELS
+
+    return {**PAIR_LABELS, **{f"observed_{k}": v for k, v in PAIR_LABELS.items()}}
+
+
+def has_context(families) -> bool:
+    """Does some family link pedestrians to leaders, or give them pauses or pedestrian yield targets?"""
+    return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None
+               for f in families for g in f.groups)
+
+
 def dataset_info(cfg: WindowSettings):
     from sim.rollout import ROBOT_ATTR_DIM
     from stars.record import DatasetInfo
@@ -182,6 +199,7 @@ def dataset_info(cfg: WindowSettings):
         has_attributes={"robot": True, "human": False},
         node_label_vocabs={NODE_LABEL_CAUSE: ACTIONS, NODE_LABEL_OBSERVED: ACTIONS},
         graph_label_vocabs={k: BINARY for k in ROBOT_LABELS},
+        pair_label_vocabs=pair_label_vocabs() if cfg.pair_labels else {},
         rate=cfg.rate, window_steps=cfg.steps,
         attrs={"source": "stars generate", "seed": cfg.seed, "scenarios": list(cfg.scenarios),
                "label_mix": None if cfg.label_mix is None else dict(cfg.label_mix),
@@ -229,7 +247,7 @@ class _Worker:
             if w.sum() <= 0:
                 w = np.ones(len(names))
             focus = names[int(rng.choice(len(names), p=w / w.sum()))]
-            k = table[focus][int(rng.integers(len(table[focus])))]
+            k = _pick_family(rng, [fams[j] for j in table[focus]], table[focus])
             weights = dict(cfg.label_mix)
         fam = fams[k]
         return rng, fam, focus, sample_episode(fam, rng, focus, weights)
@@ -255,6 +273,15 @@ class _Worker:
                     sc = None
             out.append((int(i), sc))
         return out
+
+
+def _pick_family(rng: np.random.Generator, families, indices: list[int]) -> int:
+    """One of ``indices`` (the families that can express the focus), in proportion to the
+    families' ``weight``; uniformly, with the draw of old, when the weights are equal."""
+    w = np.array([f.weight for f in families], float)
+    if np.all(w == w[0]) or w.sum() <= 0:
+        return indices[int(rng.integers(len(indices)))]
+    return indices[int(rng.choice(len(indices), p=w / w.sum()))]
 
 
 class Summary:
@@ -390,7 +417,7 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         scenarios=tuple(f.name for f in fams),
         scenario_paths=None if paths is None else tuple(str(p) for p in paths),
         seed=seed, rate=float(rate), window=float(window), label_mix=mix,
-        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise))
+        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise), pair_labels=has_context(fams))
     info = dataset_info(settings)
     summary = Summary()
     worker = _Worker(settings)

@@ -87,9 +87,22 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
     tau[0] = 0
     attrs = np.zeros((n, ROBOT_ATTR_DIM), np.float32)
     attrs[0] = ro.robot_attrs
-    cause = np.where(ro.engaged, ro.modes, NOT_CONSIDER)
-    cause[0] = -1
-    observed = label_actions(ro.tracks, ro.valid, 0, ro.rate)
+    ctx = ro.spec.context() if ro.spec is not None else None
+    if ctx is None or not _has_context(ctx):
+        cause = np.where(ro.engaged, ro.modes, NOT_CONSIDER)
+        cause[0] = -1
+        observed = label_actions(ro.tracks, ro.valid, 0, ro.rate)
+        pairs = {}
+    else:  # a context family: leaders decide labels (sim.context, stars.context_labels)
+        from sim.context import cause_labels, pair_truth
+        from stars.context_labels import context_actions
+        from stars.pair_labels import observed_pair_labels
+
+        cause = cause_labels(ro.modes, ro.engaged, ctx["leader"], ctx["yield_target"])
+        seen = observed_pair_labels(ro.tracks, ro.valid, ro.rate)
+        observed = context_actions(ro.tracks, ro.valid, 0, ro.rate, pairs=seen)
+        pairs = pair_truth(ctx["leader"], ctx["link"], ctx["yield_target"], ro.engaged, ro.valid)
+        pairs.update({f"observed_{k}": v.astype(np.int64) for k, v in seen.items()})
     cause = np.where(observed >= 0, cause, -1)  # unlabelled (barely observed) pedestrians: none
     # The robot's route (via points, then goal): progress toward a via point counts as intent.
     route = ro.spec.waypoints[0] if ro.spec is not None else ro.goals[0]
@@ -99,7 +112,13 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
                 contacts=int(ro.contacts))
     return Scenario(tau=tau, tracks=ro.tracks, valid=ro.valid, node_attrs=attrs,
                     node_labels={NODE_LABEL_CAUSE: cause, NODE_LABEL_OBSERVED: observed},
-                    graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=0.0, meta=meta)
+                    graph_labels=graph, pair_labels=pairs, walls=ro.walls, group=group, rate=ro.rate,
+                    t0=0.0, meta=meta)
+
+
+def _has_context(ctx: dict) -> bool:
+    """Does an episode use leaders, pedestrian yield targets or pauses (a context family)?"""
+    return bool((ctx["leader"] >= 0).any() or (ctx["yield_target"] > 0).any() or np.isfinite(ctx["pause"]).any())
 
 
 def label_agreement(family, windows: int = 10, seed: int = 0, rate: float = DEFAULT_RATE,

@@ -16,14 +16,26 @@ ATOL_M = 1e-6
 """Positions and headings agree to a micrometre (float summation order may differ)."""
 
 
+RECORDED = sorted({k.split("/", 1)[0] for k in EXPECTED.files})
+CHANGED_FAMILIES = {
+    "crowd_navigation": "its background walkers now cross the room along its sides, so that each is "
+                        "seen long enough to be labelled (docs/architecture.md, 'Differences from the fixtures')",
+}
+"""Recorded families whose *scenario file* changed since (the simulator step did not)."""
+
+
 @pytest.fixture(scope="module")
 def replay():
-    return dict(fx.episodes())
+    return dict(fx.episodes([n for n in RECORDED if n not in CHANGED_FAMILIES]))
 
 
 def test_every_recorded_episode_is_replayed(replay):
+    from scenarios.catalogue import load_catalogue
+
     keys = {k.rsplit("/", 1)[0] for k in EXPECTED.files}
-    assert keys == set(replay)
+    assert keys == set(replay) | {k for k in keys if k.split("/")[0] in CHANGED_FAMILIES}
+    assert set(RECORDED) <= set(load_catalogue())  # no recorded family was dropped
+    assert set(CHANGED_FAMILIES) <= set(RECORDED)
 
 
 @pytest.mark.parametrize("field", ["valid", "modes", "engaged"])

@@ -1,0 +1,87 @@
+"""Observed actions with context: a pedestrian who moves with another takes that one's action.
+
+:func:`stars.labels.label_actions` reads each pedestrian's action toward the robot from its own
+motion relative to the robot. In a group, a queue or a chain of companions the robot's effect
+reaches pedestrians through others: a member far from the robot stops because its leader
+yields; the one at the back of a queue waits because the one in front waits (the local rule
+reads that as "blocked", not yielding); a companion walks behind a pedestrian who follows the
+robot. :func:`context_actions` is the observed-motion counterpart of the simulator's context
+labels (:mod:`sim.context`):
+
+1. the local labels (:func:`stars.labels.label_actions`);
+2. the observed pair labels ``same_group`` and ``follows`` (:mod:`stars.pair_labels`): ``i``
+   moves with ``j`` when they walk together or ``i`` follows ``j``;
+3. repeatedly, until nothing changes (at most once per pedestrian: chains), a pedestrian whose
+   label is not_consider and who moves with pedestrians labelled avoid, follow, overtake or
+   yield takes the label of the one of them closest to the robot on average; yield is taken
+   only by a pedestrian that itself slowed down (below ``yield_speed_ratio`` of the speed it
+   reached, for ``yield_min_s``, as the local yield rule).
+
+Nothing but positions and the valid mask is read; it serves real recordings as well, though the
+importers keep the local rule (docs/labels.md, "Context labels").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stars.labels import LabelParams, _velocity, label_actions
+from stars.pair_labels import FOLLOWS, PairLabelParams, observed_pair_labels
+from stars.vocab import ACTIONS, SAME_GROUP
+
+NOT_CONSIDER = ACTIONS.index("not_consider")
+YIELD = ACTIONS.index("yield")
+ADOPTED = tuple(ACTIONS.index(m) for m in ("avoid", "follow", "overtake", "yield"))
+"""Labels a pedestrian can take from the one it moves with (not_consider is the default)."""
+
+
+def slowed_down(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
+    """``[N] bool``: the agent's speed fell below ``yield_speed_ratio`` of the highest speed it
+    had reached (at least ``yield_min_ref_speed``) for at least ``yield_min_s`` in all."""
+    p = params or LabelParams()
+    h = max(1, int(round(p.vel_window_s * rate / 2)))
+    vel, ok = _velocity(np.asarray(tracks, float)[..., :2], np.asarray(valid, bool), h, rate)
+    speed = np.where(ok, np.hypot(vel[..., 0], vel[..., 1]), 0.0)
+    peak = np.maximum.accumulate(speed, axis=1)
+    slow = ok & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
+    return slow.sum(1) / rate >= p.yield_min_s - 1e-9
+
+
+def context_actions(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rate: float,
+                    params: LabelParams | None = None, pair_params: PairLabelParams | None = None,
+                    pairs: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """``[N] int64`` observed action toward the robot, with context (module docstring).
+
+    ``pairs``: the observed pair labels of the window if the caller has them
+    (:func:`stars.pair_labels.observed_pair_labels`).
+    """
+    tracks = np.asarray(tracks, float)
+    valid = np.asarray(valid, bool)
+    lab = label_actions(tracks, valid, robot_index, rate, params).astype(np.int64)
+    n = lab.shape[0]
+    if pairs is None:
+        pairs = observed_pair_labels(tracks, valid, rate, pair_params)
+    moves_with = (np.asarray(pairs[SAME_GROUP]) == 1) | (np.asarray(pairs[FOLLOWS]) == 1)
+    moves_with[robot_index, :] = False
+    moves_with[:, robot_index] = False
+    if not moves_with.any():
+        return lab
+    # mean distance to the robot while both are seen: the one "closest to the robot" decides
+    xy = tracks[..., :2]
+    both = valid & valid[robot_index]
+    d = np.hypot(*(xy - xy[robot_index]).transpose(2, 0, 1))
+    mean_d = np.where(both.any(1), (d * both).sum(1) / np.maximum(both.sum(1), 1), np.inf)
+    slowed = slowed_down(tracks, valid, rate, params)
+    for _ in range(n):
+        giver = np.isin(lab, ADOPTED)
+        cand = moves_with & giver[None, :] & (lab == NOT_CONSIDER)[:, None]
+        cand &= ~((lab[None, :] == YIELD) & ~slowed[:, None])
+        has = cand.any(1)
+        if not has.any():
+            break
+        j = np.argmin(np.where(cand, mean_d[None, :], np.inf), axis=1)
+        new = np.where(has, lab[j], lab)
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    return lab
