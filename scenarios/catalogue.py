@@ -243,8 +243,9 @@ class GroupSpec:
     group stops once, for a reason other than the robot, with this chance, at a time drawn from
     ``at`` (postponed while the robot is near), for ``seconds``; ``None``: never."""
     yield_to_pedestrian: tuple[str, float] | None = None
-    """``(group, share)``: this share of the group's not_consider pedestrians give way to the
-    first pedestrian of ``group`` instead (yield toward a person; not_consider toward the robot)."""
+    """``(group, share)``: this share of the group's yielding pedestrians give way to the first
+    pedestrian of ``group`` instead of the robot, when that group has one (yield toward a
+    person: not_consider toward the robot)."""
 
 
 @dataclass(frozen=True)
@@ -426,14 +427,14 @@ class Family:
                         leader[members] = heads[np.arange(len(members)) % len(heads)]
                     link[members] = LINK_CODE[g.link]
                     modes[members] = nc
-            free = idx[(leader[idx] < 0) & (modes[idx] == nc)]
-            if g.yield_to_pedestrian is not None and len(free):
+            own = idx[leader[idx] < 0]
+            yielding = own[modes[own] == yd]
+            if g.yield_to_pedestrian is not None and len(yielding):
                 lk = self.group_index(g.yield_to_pedestrian[0])
-                hit = rng.random(len(free)) < g.yield_to_pedestrian[1]
-                if counts[lk]:
-                    modes[free[hit]] = yd
-                    target[free[hit]] = first[lk]
-                    free = free[~hit]
+                hit = rng.random(len(yielding)) < g.yield_to_pedestrian[1]
+                if counts[lk]:  # without that person they give way to the robot
+                    target[yielding[hit]] = first[lk]
+            free = own[modes[own] == nc]
             if g.pause is not None and len(free):
                 chance, a0, a1, s0, s1 = g.pause
                 u = rng.random((len(free), 3))

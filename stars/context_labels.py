@@ -11,7 +11,13 @@ labels (:mod:`sim.context`):
 1. the local labels (:func:`stars.labels.label_actions`);
 2. the observed pair labels ``same_group`` and ``follows`` (:mod:`stars.pair_labels`): ``i``
    moves with ``j`` when they walk together or ``i`` follows ``j``;
-3. repeatedly, until nothing changes (at most once per pedestrian: chains), a pedestrian whose
+3. a pedestrian the local rule reads as yielding, who also gives way to a pedestrian ``j``
+   (the observed pair label ``yields_to[i, j]``: j crossed its path near and ahead while it
+   was slow) that was closer to it than the robot while it was slow, gave way to that person,
+   not to the robot: not_consider (toward the robot); so did a yielding pedestrian who moves
+   with one that gave way to a person (step 2's relations, transitively), and none of them
+   takes a label in step 4;
+4. repeatedly, until nothing changes (at most once per pedestrian: chains), a pedestrian whose
    label is not_consider and who moves with pedestrians labelled avoid, follow, overtake or
    yield takes the label of the one of them closest to the robot on average; yield is taken
    only by a pedestrian that itself slowed down (below ``yield_speed_ratio`` of the speed it
@@ -26,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from stars.labels import LabelParams, _velocity, label_actions
-from stars.pair_labels import FOLLOWS, PairLabelParams, observed_pair_labels
+from stars.pair_labels import FOLLOWS, YIELDS_TO, PairLabelParams, observed_pair_labels
 from stars.vocab import ACTIONS, SAME_GROUP
 
 NOT_CONSIDER = ACTIONS.index("not_consider")
@@ -35,16 +41,21 @@ ADOPTED = tuple(ACTIONS.index(m) for m in ("avoid", "follow", "overtake", "yield
 """Labels a pedestrian can take from the one it moves with (not_consider is the default)."""
 
 
-def slowed_down(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
-    """``[N] bool``: the agent's speed fell below ``yield_speed_ratio`` of the highest speed it
-    had reached (at least ``yield_min_ref_speed``) for at least ``yield_min_s`` in all."""
+def slow_steps(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
+    """``[N, T] bool``: the agent's speed is below ``yield_speed_ratio`` of the highest speed it
+    has reached so far (at least ``yield_min_ref_speed``)."""
     p = params or LabelParams()
     h = max(1, int(round(p.vel_window_s * rate / 2)))
     vel, ok = _velocity(np.asarray(tracks, float)[..., :2], np.asarray(valid, bool), h, rate)
     speed = np.where(ok, np.hypot(vel[..., 0], vel[..., 1]), 0.0)
     peak = np.maximum.accumulate(speed, axis=1)
-    slow = ok & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
-    return slow.sum(1) / rate >= p.yield_min_s - 1e-9
+    return ok & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
+
+
+def slowed_down(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
+    """``[N] bool``: :func:`slow_steps` for at least ``yield_min_s`` in all."""
+    p = params or LabelParams()
+    return slow_steps(tracks, valid, rate, p).sum(1) / rate >= p.yield_min_s - 1e-9
 
 
 def context_actions(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rate: float,
@@ -61,20 +72,36 @@ def context_actions(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rat
     n = lab.shape[0]
     if pairs is None:
         pairs = observed_pair_labels(tracks, valid, rate, pair_params)
+    r = robot_index
+    xy = tracks[..., :2]
+    slow = slow_steps(tracks, valid, rate, params)
     moves_with = (np.asarray(pairs[SAME_GROUP]) == 1) | (np.asarray(pairs[FOLLOWS]) == 1)
-    moves_with[robot_index, :] = False
-    moves_with[:, robot_index] = False
+    moves_with[r, :] = False
+    moves_with[:, r] = False
+    gives_way = np.asarray(pairs.get(YIELDS_TO, np.zeros((n, n)))) == 1
+    gives_way[:, r] = False
+    person = np.zeros(n, bool)
+    if gives_way.any():  # whom did a yielding pedestrian give way to: the robot, or a person?
+        d = np.hypot(*(xy[:, None] - xy[None, :]).transpose(3, 0, 1, 2))  # [i, j, T]
+        w = slow[:, None, :] & valid[None, :, :]
+        d_slow = np.where(w.any(-1), (d * w).sum(-1) / np.maximum(w.sum(-1), 1), np.inf)
+        person = (gives_way & (d_slow < d_slow[:, r : r + 1])).any(1) & (lab == YIELD)
+        for _ in range(n):  # those walking with someone who gave way to a person gave way with it
+            more = person | ((moves_with & person[None, :]).any(1) & (lab == YIELD))
+            if np.array_equal(more, person):
+                break
+            person = more
+        lab = np.where(person, NOT_CONSIDER, lab)
     if not moves_with.any():
         return lab
     # mean distance to the robot while both are seen: the one "closest to the robot" decides
-    xy = tracks[..., :2]
-    both = valid & valid[robot_index]
-    d = np.hypot(*(xy - xy[robot_index]).transpose(2, 0, 1))
+    both = valid & valid[r]
+    d = np.hypot(*(xy - xy[r]).transpose(2, 0, 1))
     mean_d = np.where(both.any(1), (d * both).sum(1) / np.maximum(both.sum(1), 1), np.inf)
-    slowed = slowed_down(tracks, valid, rate, params)
+    slowed = slow.sum(1) / rate >= (params or LabelParams()).yield_min_s - 1e-9
     for _ in range(n):
         giver = np.isin(lab, ADOPTED)
-        cand = moves_with & giver[None, :] & (lab == NOT_CONSIDER)[:, None]
+        cand = moves_with & giver[None, :] & ((lab == NOT_CONSIDER) & ~person)[:, None]
         cand &= ~((lab[None, :] == YIELD) & ~slowed[:, None])
         has = cand.any(1)
         if not has.any():

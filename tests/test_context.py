@@ -121,19 +121,24 @@ def _last(chain):
     return next(k for k in range(6, 9) if k not in chain)
 
 
-def test_pauses_and_pedestrian_yields_are_drawn_for_not_consider_pedestrians_only():
+def test_pauses_go_to_not_consider_and_pedestrian_yields_to_yielding_pedestrians():
     f = fam(group("door", count=[1, 1], modes={"not_consider": 1.0}, start={"rect": [4.0, 5.0, 3.0, 4.0]}),
-            group("walk", count=[6, 6], modes={"not_consider": 1.0, "avoid": 1.0},
+            group("walk", count=[8, 8], modes={"not_consider": 1.0, "yield": 1.0},
                   pause={"chance": 1.0, "at": [1.0, 2.0], "seconds": [1.5, 1.5]},
                   yield_to_pedestrian={"group": "door", "share": 0.5}))
     spec = f.sample(np.random.default_rng(0))
-    walk = np.arange(2, 8)
+    walk = np.arange(2, 10)
     ped_yield = walk[spec.yield_target[walk] > 0]
-    assert (spec.yield_target[ped_yield] == 1).all() and (spec.modes[ped_yield] == YI).all()
+    assert len(ped_yield) and (spec.yield_target[ped_yield] == 1).all() and (spec.modes[ped_yield] == YI).all()
+    assert (spec.modes[walk] == YI).sum() > len(ped_yield)  # share 0.5: some yield to the robot
     paused = walk[np.isfinite(spec.pause[walk, 0])]
-    assert set(paused) == set(walk[spec.modes[walk] == NC])  # chance 1: every remaining nc one
+    assert set(paused) == set(walk[spec.modes[walk] == NC])  # chance 1: every nc one
     assert ((spec.pause[paused, 0] >= 1.0) & (spec.pause[paused, 0] <= 2.0)).all()
     assert np.isnan(spec.pause[1]).all()  # no pause key on that group
+    # without anyone in the named group, yielding pedestrians give way to the robot
+    alone = fam(group("door", count=[0, 0], modes={"not_consider": 1.0}, start={"rect": [4.0, 5.0, 3.0, 4.0]}),
+                group("walk", count=[8, 8], modes={"yield": 1.0}, yield_to_pedestrian={"group": "door"}))
+    assert (alone.sample(np.random.default_rng(0)).yield_target == 0).all()
 
 
 def test_expected_counts_give_linked_groups_their_leaders_shares():
