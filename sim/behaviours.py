@@ -22,7 +22,8 @@ one of five controllers, following SocialNav-SUB's definitions:
 at least ``min_expressed`` seconds (an overtaker: it was behind the robot and got ahead). A mode that never
 engaged produced base-walker motion, which is what the generator's ``cause`` label then says
 (``not_consider``). The robot's built-in policy is the same walker toward its goal with a clearance, plus
-style: hesitation (short stops) and jerkiness (correlated velocity noise).
+style: hesitation (short stops), jerkiness (correlated velocity noise) and, from a style profile
+(``scenarios/robot_styles.py``), a weave around the goal bearing and one planned stop.
 
 Random draws come only from the ``noise`` arrays the caller passes, one fixed-shape draw per
 step whatever the modes, so a counterfactual that switches one mode keeps every other stream.
@@ -97,6 +98,15 @@ class CrowdBehaviour:
         self.clearance = np.array([st.get("clearance", 0.5) for st in self.style], float)
         self.hesitation = np.array([st.get("hesitation", 0.0) for st in self.style], float)
         self.jerkiness = np.array([st.get("jerkiness", 0.0) for st in self.style], float)
+        # robot style profiles (scenarios/robot_styles.py): a weave around the goal bearing and
+        # one planned stop; absent keys leave the robot as the families built it
+        self.weave = np.radians([st.get("weave", 0.0) for st in self.style])
+        period = np.array([st.get("weave_period", 0.0) for st in self.style], float)
+        self.weave_omega = np.where(self.weave > 0, 2 * np.pi / np.maximum(period, 1e-9), 0.0)
+        self.weave_at = np.array([st.get("weave_at", 0.0) for st in self.style], float)
+        self.pause = np.array([st.get("pause", 0.0) for st in self.style], float)
+        self.pause_at = np.array([st.get("pause_at", 0.0) for st in self.style], float)
+        self._weaving, self._pausing = self.weave > 0, self.pause > 0
         self.triggered = np.zeros((b, n), bool)  # avoid: the robot entered the trigger region
         self.acted = np.zeros((b, n))  # seconds the mode-specific controller was in charge
         self.side = np.zeros((b, n))  # avoid / overtake side (+1 left of the robot's heading)
@@ -416,7 +426,8 @@ class CrowdBehaviour:
 
     def _robot(self, pos, vel, active, noise, uniform, goal, f_wall: np.ndarray | None = None,
                nd_now: np.ndarray | None = None) -> np.ndarray:
-        """The robot's goal-seeking command ``[B, 2]`` with clearance, hesitation and jerkiness.
+        """The robot's goal-seeking command ``[B, 2]`` with clearance, hesitation, jerkiness and,
+        from a style profile, a weave (detour) and a planned stop.
 
         ``goal``: the walker's ``(e, dist, slow)`` (goal direction, distance, arrival slow-down;
         the robot's are its row 0); ``f_wall``: the walker's wall term ``[B, N, 2]`` (``None``
@@ -425,6 +436,14 @@ class CrowdBehaviour:
         """
         p = self.p
         e = goal[0][:, 0]
+        if self._weaving.any():
+            # detour: from weave_at on, the planned heading swings +-weave around the goal
+            # bearing (from 0, so it turns smoothly); the local planner below (avoidance,
+            # heading limit) works around that planned heading
+            since = self.t - self.weave_at
+            phi = np.where(since >= 0, self.weave * np.sin(self.weave_omega * since), 0.0)
+            e_w = np.cos(phi)[:, None] * e + np.sin(phi)[:, None] * (e[:, ::-1] * _LEFT)
+            e = np.where(self._weaving[:, None], e_w, e)
         v = e * self.speed[:, :1] * goal[2][:, :1]
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
@@ -465,4 +484,7 @@ class CrowdBehaviour:
         start = ~stopped & (uniform[:, 0] < self.hesitation * self.dt)
         if start.any():
             self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
+        if self._pausing.any():  # the planned stop: stand still, then move on
+            paused = self._pausing & (self.t >= self.pause_at - 1e-9) & (self.t < self.pause_at + self.pause - 1e-9)
+            v = np.where(paused[:, None], 0.0, v)
         return v

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from scenarios.catalogue import focus_weights, load_catalogue, select
+from scenarios.robot_styles import apply_robot_style, draw_robot_style, load_robot_styles
 from sim.windows import (
     DEFAULT_RATE,
     DEFAULT_WINDOW,
@@ -91,6 +92,10 @@ class GenerateConfig:
     """Only windows ``A..B-1`` (``"A:B"`` or a pair): a shard for ``stars merge``."""
     robot_label_noise: float = 0.0
     """Probability of flipping each robot label."""
+    robot_style: str | Path = "varied"
+    """``"varied"``: the robot's speed and style drawn per window from the built-in profiles
+    (``scenarios/robot_styles.toml``); ``"family"``: each family's own ``[robot]`` ranges; or a
+    style file of profiles."""
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
     """Train, val and test shares (split by group, with the store's rule and ``seed``)."""
     stratify: str | None = None
@@ -137,6 +142,8 @@ class WindowSettings:
     """Drop windows where some pedestrian's observed label differs from its cause."""
     robot_label_noise: float = 0.0
     """Probability of flipping each robot label (mimics subjective ratings)."""
+    robot_style: str = "varied"
+    """``"varied"`` (the built-in profiles), ``"family"`` (the families' own) or a style file."""
 
     @property
     def steps(self) -> int:
@@ -187,7 +194,8 @@ def dataset_info(cfg: WindowSettings):
                "label_mix": None if cfg.label_mix is None else dict(cfg.label_mix),
                "agree_only": cfg.agree_only, "robot_label_noise": cfg.robot_label_noise,
                "robot_attributes": "occupancy 16x32 (lateral rows -4..4 m, forward cols -8..8 m, "
-                                   "0.5 m) + goal trajectory 40x2 in the robot frame"},
+                                   "0.5 m) + goal trajectory 40x2 in the robot frame",
+               **({} if cfg.robot_style == "family" else {"robot_style": cfg.robot_style})},
     )
 
 
@@ -198,6 +206,7 @@ class _Worker:
         self.cfg = cfg
         self._families = None
         self._focus_weights = None
+        self._robot_styles = None
 
     def families(self):
         if self._families is None:
@@ -210,8 +219,14 @@ class _Worker:
             self._focus_weights = focus_weights(self.families(), dict(self.cfg.label_mix))
         return self._focus_weights
 
+    def robot_styles(self):
+        if self._robot_styles is None:
+            rs = self.cfg.robot_style
+            self._robot_styles = load_robot_styles(None if rs == "varied" else rs)
+        return self._robot_styles
+
     def _episode(self, i: int):
-        """``(rng, family, focus, spec)`` of window ``i``: every draw before its rollout."""
+        """``(rng, family, focus, spec, robot style)`` of window ``i``: every draw before its rollout."""
         cfg = self.cfg
         fams = self.families()
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
@@ -232,7 +247,12 @@ class _Worker:
             k = table[focus][int(rng.integers(len(table[focus])))]
             weights = dict(cfg.label_mix)
         fam = fams[k]
-        return rng, fam, focus, sample_episode(fam, rng, focus, weights)
+        spec, style = sample_episode(fam, rng, focus, weights), None
+        if cfg.robot_style != "family":  # from its own stream, so that no draw of the family's moves
+            style, values = draw_robot_style(self.robot_styles(),
+                                             np.random.default_rng(np.random.SeedSequence([cfg.seed, i, 1])))
+            spec = apply_robot_style(spec, values)
+        return rng, fam, focus, spec, style
 
     def __call__(self, i: int):
         return self.batch([i])[0]
@@ -244,9 +264,11 @@ class _Worker:
         eps = [self._episode(i) for i in indices]
         ros = simulate_batch([e[3] for e in eps], cfg.rate, cfg.window)
         out = []
-        for i, (rng, fam, focus, _), ro in zip(indices, eps, ros, strict=True):
+        for i, (rng, fam, focus, _, style), ro in zip(indices, eps, ros, strict=True):
             meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
                     "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
+            if style is not None:
+                meta["robot_style"] = style
             sc = to_scenario(ro, f"{fam.name}/{i}", meta, rng, cfg.robot_label_noise)
             if cfg.agree_only:
                 c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
@@ -377,6 +399,12 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
     if isinstance(window, int | float) and window > MAX_WINDOW:
         raise UserError(f"--window: at most {MAX_WINDOW:g} s (the scenario files' cap), got {window}")
     control_setup(rate, window)
+    robot_style = str(cfg.robot_style)
+    if robot_style not in ("varied", "family") and not Path(robot_style).is_file():
+        raise UserError(f"--robot-style: expected 'varied', 'family' or a TOML file of profiles, "
+                        f"got {robot_style!r} (no such file)")
+    if robot_style != "family":
+        load_robot_styles(None if robot_style == "varied" else robot_style)  # bad files fail here, once
     mix = parse_label_mix(cfg.label_mix) if not isinstance(cfg.label_mix, tuple) else cfg.label_mix
     if mix is not None:
         table = focus_table(fams)
@@ -390,7 +418,7 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         scenarios=tuple(f.name for f in fams),
         scenario_paths=None if paths is None else tuple(str(p) for p in paths),
         seed=seed, rate=float(rate), window=float(window), label_mix=mix,
-        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise))
+        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise), robot_style=robot_style)
     info = dataset_info(settings)
     summary = Summary()
     worker = _Worker(settings)
@@ -511,6 +539,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--agree-only", action="store_true",
                         help="keep only windows where every pedestrian's observed label equals its cause")
     parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
+    parser.add_argument("--robot-style", default="varied", metavar="varied|family|FILE",
+                        help="'varied' (default: the robot's speed and style drawn per window from the "
+                             "profiles of scenarios/robot_styles.toml), 'family' (each family's own robot "
+                             "ranges) or a TOML file of profiles")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--stratify", metavar="LABEL", default=None,
                         help="labels whose classes every split holds, e.g. competence or cause "
@@ -560,6 +592,7 @@ def run(args) -> int:
         index_range=args.index_range, progress=not args.no_progress,
         scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
         robot_label_noise=_float("robot-label-noise", args.robot_label_noise), stratify=args.stratify,
+        robot_style=args.robot_style,
     )
     res = gen(cfg)
     if cfg.index_range is None:  # one line per label and split that lacks a class

@@ -12,6 +12,9 @@ from fixtures import maker
 
 HERE = Path(__file__).parent / "fixtures" / "pipeline"
 fx = maker("pipeline")
+# the fixtures predate robot style profiles: `--robot-style family` is the generator of then
+# (docs/architecture.md, "Differences from the fixtures")
+fx.COMMANDS["generate"] = [*fx.COMMANDS["generate"], "--robot-style", "family"]
 EXPECTED = json.loads((HERE / "expected.json").read_text())
 
 
