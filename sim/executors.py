@@ -26,6 +26,7 @@ installed on the nodes. A ``--scenarios-dir`` must be readable at the same path 
 from __future__ import annotations
 
 import logging
+import math
 import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
@@ -41,10 +42,14 @@ SHARDS_PER_CPU = 4
 """Default shards per cluster CPU: enough to balance uneven windows, few enough to stay cheap."""
 
 
-def split_range(a: int, b: int, shards: int) -> list[tuple[int, int]]:
-    """``[a, b)`` cut into ``shards`` contiguous ranges (as equal as whole numbers allow)."""
+def split_range(a: int, b: int, shards: int, align: int = 1) -> list[tuple[int, int]]:
+    """``[a, b)`` cut into ``shards`` contiguous ranges (as equal as whole numbers allow), the
+    inner edges on multiples of ``align`` (an episode's windows: each episode in one shard)."""
     shards = max(1, min(int(shards), b - a))
     edges = [a + (b - a) * k // shards for k in range(shards + 1)]
+    if align > 1:
+        inner = [min(b, max(a, round(e / align) * align)) for e in edges[1:-1]]
+        edges = sorted({a, b, *inner})
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
@@ -54,15 +59,7 @@ def merge_summaries(summaries: Iterable):
 
     out = Summary()
     for s in summaries:
-        out.confusion += s.confusion
-        for fam, n in s.families.items():
-            out.families[fam] = out.families.get(fam, 0) + n
-        for k, (lo, hi) in s.graph.items():
-            out.graph[k][0] += lo
-            out.graph[k][1] += hi
-        out.windows += s.windows
-        out.dropped += s.dropped
-        out.agents.extend(s.agents)
+        out.merge(s)
     return out
 
 
@@ -73,26 +70,31 @@ class GenerateShard:
     range, progress, workers and the summary file are the task's own.
     """
 
-    OWN = ("out", "index_range", "progress", "workers", "summary_file")
+    OWN = ("out", "index_range", "progress", "workers", "summary_file", "agree_shard_limit")
 
     def __init__(self, settings: dict):
         self.settings = {k: v for k, v in settings.items() if k not in self.OWN}
 
-    def __call__(self, a: int, b: int):
+    def __call__(self, a: int, b: int, limit: int = 0):
+        """Windows ``a..b-1``; under ``--agree-only`` the agreeing ones, at most ``limit`` (0: all)."""
         import sim.generate as gen
 
+        agree = {"agree_shard_limit": int(limit)} if self.settings.get("agree_only") else {}
         with tempfile.TemporaryDirectory(prefix="stars-shard-") as tmp:
             path = Path(tmp) / f"shard-{a}-{b}.h5"
             try:
                 res = gen.generate_store(gen.GenerateConfig(out=path, index_range=(a, b), progress=False,
-                                                            workers=1, summary_file=False, **self.settings))
+                                                            workers=1, summary_file=False, **agree,
+                                                            **self.settings))
             except UserError as exc:
                 # a shard whose windows all disagreed (--agree-only) is empty, not an error:
                 # the store refuses to write no window, the generator to keep none
                 if not (str(exc).startswith(EMPTY_SHARD) or str(exc) == f"{path}: no windows to write"):
                     raise
-                empty = gen.Summary()  # every window of the shard disagreed (--agree-only)
-                empty.dropped = b - a
+                empty = getattr(exc, "summary", None)
+                if empty is None:
+                    empty = gen.Summary()  # every window of the shard disagreed (--agree-only)
+                    empty.dropped = empty.tried = b - a
                 return None, empty
             return path.read_bytes(), res.summary
 
@@ -225,41 +227,71 @@ def generate_sharded(out, executor, shards: int | None = None, **settings):
     out = Path(out)
     if out.is_dir():
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
+    agree = bool(settings.get("agree_only"))
+    if agree and index_range is not None:
+        raise UserError(gen.AGREE_SHARD_ERROR)
+    align = gen._whole("windows-per-episode", settings.get("windows_per_episode", 1), 1)
     task = GenerateShard(settings)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.shards-"))
     bar = None
     try:
         with executor:
-            ranges = split_range(a, b, shards if shards is not None else SHARDS_PER_CPU * executor.cpus())
-            paths: list[Path | None] = [None] * len(ranges)
-            parts = [None] * len(ranges)
+            n_shards = shards if shards is not None else SHARDS_PER_CPU * executor.cpus()
             if settings.get("progress", True):
                 from stars.progress import progress as progress_bar
 
-                bar = progress_bar(total=b - a, desc=f"generating {out.name} in {len(ranges)} shards",
-                                   unit="window")
-            for k, (blob, summary) in executor.map_unordered(task, ranges):
-                parts[k] = summary
-                if blob is not None:  # each shard goes to disk as it arrives
-                    paths[k] = tmp / f"{k:06d}.h5"
-                    paths[k].write_bytes(blob)
-                if bar is not None:
-                    bar.update(ranges[k][1] - ranges[k][0])
-        summary = merge_summaries(parts)
-        if summary.windows == 0:
-            raise UserError(f"{EMPTY_SHARD} (every window disagreed under --agree-only)")
-        path = merge_stores([p for p in paths if p is not None], out)
+                bar = progress_bar(total=b - a, desc=f"generating {out.name} in shards", unit="window")
+
+            def made(items):
+                """``[(range, shard file or None, Summary)]`` of ``items`` (a, b[, limit]), in order."""
+                done = [None] * len(items)
+                for k, (blob, summary) in executor.map_unordered(task, items):
+                    path = None
+                    if blob is not None:  # each shard goes to disk as it arrives
+                        path = tmp / ("-".join(str(x) for x in items[k]) + ".h5")
+                        path.write_bytes(blob)
+                    done[k] = (items[k], path, summary)
+                    if bar is not None:
+                        bar.update(min(summary.windows, bar.total - bar.n) if agree else items[k][1] - items[k][0])
+                return done
+
+            # --agree-only: rounds of further indices until count windows agree, then the
+            # shard holding the count-th made again keeping only as many as are missing
+            parts, lo, span = [], a, b - a
+            last = a + gen.MAX_AGREE_TRIES * count if agree else b
+            while True:
+                hi = min(last, lo + span)
+                parts += made(split_range(lo, hi, n_shards, align))
+                lo, kept = hi, sum(p[2].windows for p in parts)
+                if not agree or kept >= count or lo >= last:
+                    break
+                span = max(align, math.ceil((count - kept) * (lo - a) / max(kept, 1) * 1.1))
+            summary = merge_summaries(p[2] for p in parts)
+            if summary.windows == 0:
+                raise UserError(f"{EMPTY_SHARD} (every window disagreed under --agree-only)")
+            if agree:
+                if summary.windows < count:
+                    raise gen.agree_shortfall(summary, count)
+                j, before = 0, 0
+                while before + parts[j][2].windows < count:
+                    before += parts[j][2].windows
+                    j += 1
+                (ja, jb), _, s = parts[j]
+                parts = parts[:j] + (made([(ja, jb, count - before)]) if before + s.windows > count else [parts[j]])
+                summary = merge_summaries(p[2] for p in parts)
+        path = merge_stores([p[1] for p in parts if p[1] is not None], out)
     finally:
         if bar is not None:
             bar.close()
         shutil.rmtree(tmp, ignore_errors=True)  # the shard files, which this run wrote
+    tried = (a, a + summary.tried)
     if settings.get("summary_file", True):
         write_json_atomic(Path(str(path) + ".summary.json"),
-                          dict(summary.to_dict(), index_range=[a, b], seed=int(settings.get("seed", 0))),
+                          dict(summary.to_dict(), index_range=list(tried), seed=int(settings.get("seed", 0))),
                           indent=1, sort_keys=True)
     summary_path = Path(str(path) + ".summary.json") if settings.get("summary_file", True) else None
-    return gen.GenerateResult(path=Path(path), summary=summary, summary_path=summary_path, index_range=(a, b),
+    return gen.GenerateResult(path=Path(path), summary=summary, summary_path=summary_path, index_range=tried,
                               workers=1)
 
 

@@ -42,6 +42,7 @@ from sim.windows import (
     simulate_batch,
     simulate_window,
     to_scenario,
+    window_of,
 )
 from stars.errors import UserError
 from stars.io import write_json_atomic
@@ -61,6 +62,14 @@ MIN_BATCH_WINDOWS = 128
 they compute)."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
+MAX_EPISODE = 3600.0
+"""Longest simulated episode (s) with ``--windows-per-episode``: K windows ``--stride`` apart."""
+MAX_AGREE_TRIES = 20
+"""``--agree-only`` tries at most this many window indices per window asked for."""
+AGREEMENT_WARN = 0.9
+"""Per-family, per-class cause/observed agreement below which ``stars generate`` warns."""
+AGREEMENT_MIN_PEDESTRIANS = 20
+"""Classes with fewer labelled pedestrians in a family are not warned about (too few to tell)."""
 
 
 @dataclass(frozen=True)
@@ -73,8 +82,17 @@ class GenerateConfig:
     """Family names, comma-separated or a sequence; ``None``: the whole catalogue."""
     scenario_paths: str | Path | tuple[str | Path, ...] | None = None
     """Folders or files of ``*.toml`` families instead of the built-in catalogue."""
+    extra_scenario_paths: str | Path | tuple[str | Path, ...] | None = None
+    """Folders or files of ``*.toml`` families added to the catalogue (the built-in one, or
+    ``scenario_paths``); a family name defined twice is an error naming both files."""
     count: int | None = None
-    """Windows of the whole run (default 1000); an ``index_range`` must lie within it."""
+    """Windows of the whole run (default 1000); an ``index_range`` must lie within it. With
+    ``windows_per_episode`` K, ``ceil(count / K)`` episodes, the last one cut short."""
+    windows_per_episode: int = 1
+    """K consecutive windows cut from each simulated episode, written as one group."""
+    stride: float | None = None
+    """Seconds between the starts of an episode's windows, a positive multiple of the
+    recording period (``None``: the window length; less than it: overlapping windows)."""
     seed: int = 0
     """Base seed (>= 0): window ``i`` draws from ``SeedSequence([seed, i])``."""
     rate: float | None = None
@@ -86,7 +104,12 @@ class GenerateConfig:
     label_mix: str | dict | tuple | None = "balanced"
     """``"balanced"``, ``"natural"``, ``"avoid=2,follow=1,..."`` or a ``{mode: weight}`` dict."""
     agree_only: bool = False
-    """Drop windows where some pedestrian's observed label differs from its cause."""
+    """Keep only windows where every pedestrian's observed label equals its cause: the first
+    ``count`` such window indices (at most ``MAX_AGREE_TRIES * count`` tried); not with
+    ``index_range``."""
+    agree_shard_limit: int | None = None
+    """Internal (:mod:`sim.executors`): with ``agree_only`` and ``index_range``, keep the
+    agreeing windows of the range, at most this many (0: all of them)."""
     index_range: str | tuple[int, int] | None = None
     """Only windows ``A..B-1`` (``"A:B"`` or a pair): a shard for ``stars merge``."""
     robot_label_noise: float = 0.0
@@ -137,10 +160,24 @@ class WindowSettings:
     """Drop windows where some pedestrian's observed label differs from its cause."""
     robot_label_noise: float = 0.0
     """Probability of flipping each robot label (mimics subjective ratings)."""
+    windows_per_episode: int = 1
+    """K windows cut from each episode (one group)."""
+    stride: float | None = None
+    """Seconds between an episode's window starts (``None``: the window length)."""
 
     @property
     def steps(self) -> int:
         return int(round(self.window * self.rate))
+
+    @property
+    def stride_steps(self) -> int:
+        """Recorded steps between an episode's window starts."""
+        return self.steps if self.stride is None else int(round(self.stride * self.rate))
+
+    @property
+    def episode(self) -> float:
+        """Seconds simulated per episode: K windows ``stride`` apart."""
+        return (self.steps + (self.windows_per_episode - 1) * self.stride_steps) / self.rate
 
 
 def parse_label_mix(text: str | dict | None) -> tuple[tuple[str, float], ...] | None:
@@ -187,7 +224,9 @@ def dataset_info(cfg: WindowSettings):
                "label_mix": None if cfg.label_mix is None else dict(cfg.label_mix),
                "agree_only": cfg.agree_only, "robot_label_noise": cfg.robot_label_noise,
                "robot_attributes": "occupancy 16x32 (lateral rows -4..4 m, forward cols -8..8 m, "
-                                   "0.5 m) + goal trajectory 40x2 in the robot frame"},
+                                   "0.5 m) + goal trajectory 40x2 in the robot frame",
+               **({"windows_per_episode": cfg.windows_per_episode, "stride": cfg.stride_steps / cfg.rate}
+                  if cfg.windows_per_episode > 1 else {})},
     )
 
 
@@ -238,57 +277,147 @@ class _Worker:
         return self.batch([i])[0]
 
     def batch(self, indices) -> list[tuple[int, object]]:
-        """``(i, Scenario or None)`` for each window ``i``; the episodes of one shape are
-        simulated in lockstep (the bytes of a window do not depend on its batch)."""
+        """``(i, Scenario)`` for each window ``i``; the episodes of one shape are simulated in
+        lockstep (the bytes of a window do not depend on its batch).
+
+        Window ``i`` is window ``k = i % K`` of episode ``e = i // K`` (K windows per
+        episode; K = 1: episode ``i``). Episode ``e`` draws from ``SeedSequence([seed, e])``;
+        window 0's label noise continues that stream, window ``k > 0``'s draws from
+        ``SeedSequence([seed, e, k])``, so a window's bytes do not depend on which other
+        windows of its episode a batch or shard makes."""
         cfg = self.cfg
-        eps = [self._episode(i) for i in indices]
-        ros = simulate_batch([e[3] for e in eps], cfg.rate, cfg.window)
+        k_per = cfg.windows_per_episode
+        episodes = sorted({int(i) // k_per for i in indices})
+        eps = dict(zip(episodes, (self._episode(e) for e in episodes), strict=True))
+        ros = dict(zip(episodes, simulate_batch([eps[e][3] for e in episodes], cfg.rate, cfg.episode),
+                       strict=True))
         out = []
-        for i, (rng, fam, focus, _), ro in zip(indices, eps, ros, strict=True):
+        for i in indices:
+            e, k = divmod(int(i), k_per)
+            rng, fam, focus, _ = eps[e]
+            ro = window_of(ros[e], k * cfg.stride_steps, cfg.steps)
             meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
                     "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
-            sc = to_scenario(ro, f"{fam.name}/{i}", meta, rng, cfg.robot_label_noise)
-            if cfg.agree_only:
-                c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
-                lab = o >= 0
-                if not np.array_equal(c[lab], o[lab]):
-                    sc = None
+            if k_per > 1:
+                meta.update(episode=e, window=k)
+                if k > 0:
+                    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, e, k]))
+            sc = to_scenario(ro, f"{fam.name}/{e}", meta, rng, cfg.robot_label_noise,
+                             t0=k * cfg.stride_steps / cfg.rate)
             out.append((int(i), sc))
         return out
 
 
+def agrees(sc) -> bool:
+    """Every labelled pedestrian's observed label equals its cause (``--agree-only`` keeps it)."""
+    c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+    lab = o >= 0
+    return bool(np.array_equal(c[lab], o[lab]))
+
+
+def _confusion(sc) -> np.ndarray:
+    cm = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
+    c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
+    ok = (c >= 0) & (o >= 0)
+    np.add.at(cm, (c[ok], o[ok]), 1)
+    return cm
+
+
+def _per_class(cm: np.ndarray) -> dict:
+    return {m: (float(cm[i, i] / cm[i].sum()) if cm[i].sum() else None) for i, m in enumerate(ACTIONS)}
+
+
 class Summary:
-    """Running label counts and cause/observed agreement."""
+    """Running label counts and cause/observed agreement (overall and per family)."""
 
     def __init__(self):
         self.confusion = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
+        self.family_confusion: dict[str, np.ndarray] = {}
+        """Per family, the confusion of its kept windows."""
+        self.rejected: dict[str, np.ndarray] = {}
+        """Per family, the confusion of the windows ``--agree-only`` dropped (for its error)."""
         self.families: dict[str, int] = {}
         self.graph = {k: [0, 0] for k in ROBOT_LABELS}
         self.windows = 0
         self.dropped = 0
+        self.tried = 0
+        """Window indices looked at (kept or dropped)."""
         self.agents: list[int] = []
 
     def add(self, sc):
         self.windows += 1
+        self.tried += 1
         self.agents.append(int(sc.tracks.shape[0]))
         fam = sc.meta["family"]
         self.families[fam] = self.families.get(fam, 0) + 1
-        c, o = sc.node_labels[NODE_LABEL_CAUSE], sc.node_labels[NODE_LABEL_OBSERVED]
-        ok = (c >= 0) & (o >= 0)
-        np.add.at(self.confusion, (c[ok], o[ok]), 1)
+        cm = _confusion(sc)
+        self.confusion += cm
+        self.family_confusion[fam] = self.family_confusion.get(fam, 0) + cm
         for k, v in sc.graph_labels.items():
             if v >= 0:
                 self.graph[k][v] += 1
 
+    def drop(self, sc):
+        """``sc`` disagreed under ``--agree-only``."""
+        self.dropped += 1
+        self.tried += 1
+        fam = sc.meta["family"]
+        self.rejected[fam] = self.rejected.get(fam, 0) + _confusion(sc)
+
+    def merge(self, other: Summary):
+        """Add ``other``'s counts (a later shard's)."""
+        self.confusion += other.confusion
+        for own, theirs in ((self.family_confusion, other.family_confusion), (self.rejected, other.rejected)):
+            for fam, cm in theirs.items():
+                own[fam] = own.get(fam, 0) + cm
+        for fam, n in other.families.items():
+            self.families[fam] = self.families.get(fam, 0) + n
+        for k, (lo, hi) in other.graph.items():
+            self.graph[k][0] += lo
+            self.graph[k][1] += hi
+        self.windows += other.windows
+        self.dropped += other.dropped
+        self.tried += other.tried
+        self.agents.extend(other.agents)
+
+    def low_agreement(self, threshold: float = AGREEMENT_WARN,
+                      min_pedestrians: int = AGREEMENT_MIN_PEDESTRIANS) -> list[str]:
+        """One line per family and class whose cause/observed agreement is below ``threshold``
+        (classes with fewer than ``min_pedestrians`` labelled pedestrians in the family left out)."""
+        out = []
+        for fam in sorted(self.family_confusion):
+            cm = self.family_confusion[fam]
+            for i, m in enumerate(ACTIONS):
+                n = int(cm[i].sum())
+                if n >= min_pedestrians and cm[i, i] / n < threshold:
+                    out.append(f"warning: {fam}: cause {m!r} agrees with the observed label for "
+                               f"{cm[i, i] / n:.3f} of {n} pedestrians (below {threshold:g})")
+        return out
+
+    def disagreeing(self) -> str:
+        """``family/class (n)`` of the pedestrians in dropped windows whose observed label
+        differed from their cause, most first."""
+        items = []
+        for fam, cm in self.rejected.items():
+            for i, m in enumerate(ACTIONS):
+                n = int(cm[i].sum() - cm[i, i])
+                if n:
+                    items.append((-n, fam, m))
+        return ", ".join(f"{fam}/{m} ({-n})" for n, fam, m in sorted(items)) or "none"
+
     def to_dict(self) -> dict:
         cm = self.confusion
-        agree = {m: (float(cm[i, i] / cm[i].sum()) if cm[i].sum() else None) for i, m in enumerate(ACTIONS)}
+        agree = _per_class(cm)
         return {
             "windows": self.windows, "dropped_disagreeing": self.dropped,
             "families": dict(sorted(self.families.items())),
             "cause_counts": {m: int(cm[i].sum()) for i, m in enumerate(ACTIONS)},
             "observed_counts": {m: int(cm[:, i].sum()) for i, m in enumerate(ACTIONS)},
             "agreement_per_class": agree,
+            "agreement_per_family": {
+                fam: {"agreement_per_class": _per_class(c),
+                      "cause_counts": {m: int(c[i].sum()) for i, m in enumerate(ACTIONS)}}
+                for fam, c in sorted(self.family_confusion.items())},
             "agreement": float(np.trace(cm) / max(cm.sum(), 1)),
             "confusion_rows_cause_cols_observed": cm.tolist(),
             "robot_labels_low_high": self.graph,
@@ -343,25 +472,84 @@ def plan_workers(asked: int, windows: int) -> int:
     return max(1, min(asked, cpus, windows))
 
 
+def catalogue_paths(replace=None, add=None) -> list | None:
+    """The files and folders of the catalogue: ``replace`` (``None``: the built-in one) and
+    then ``add`` (``None`` for both: the built-in catalogue, as ``load_catalogue(None)``)."""
+    from scenarios.catalogue import FAMILIES_DIR
+
+    replace, add = _as_paths(replace), _as_paths(add)
+    if add is None:
+        return None if replace is None else list(replace)
+    return list(replace if replace is not None else (FAMILIES_DIR,)) + list(add)
+
+
+def _as_paths(v) -> tuple | None:
+    if v is None:
+        return None
+    return (v,) if isinstance(v, str | Path) else tuple(v)
+
+
+def _stride(stride, rate: float, steps: int) -> int:
+    """Recorded steps between window starts for ``--stride`` seconds (``None``: ``steps``)."""
+    if stride is None:
+        return steps
+    if isinstance(stride, bool) or not isinstance(stride, int | float) or not math.isfinite(stride) or stride <= 0:
+        raise UserError(f"--stride: expected a positive number of seconds, got {stride!r}")
+    k = stride * rate
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise UserError(f"--stride: {stride} s at {rate:g} Hz is not a whole number of recording steps "
+                        f"(a positive multiple of {1 / rate:g} s)")
+    return int(round(k))
+
+
+def episode_chunks(a: int, b: int, size: int, per_episode: int):
+    """Window indices ``a..b-1`` in lists of about ``size``, cut at episode boundaries
+    (multiples of ``per_episode``) so an episode is simulated once."""
+    episodes = max(1, size // per_episode)
+    k = a
+    while k < b:
+        nxt = min(b, (k // per_episode + episodes) * per_episode)
+        yield list(range(k, nxt))
+        k = nxt
+
+
+AGREE_SHARD_ERROR = ("--agree-only: keeps the first --count agreeing windows of a whole run, which a shard "
+                     "(--index-range) cannot know; run it whole (--executor ray shards it itself)")
+
+
+def agree_shortfall(summary: Summary, count: int) -> UserError:
+    """The error of an ``--agree-only`` run that found fewer than ``count`` agreeing windows."""
+    return UserError(f"--agree-only: only {summary.windows} of {count} windows agreed in {summary.tried} tries "
+                     f"({MAX_AGREE_TRIES} per window asked for); pedestrians whose observed label differed, "
+                     f"by family/cause: {summary.disagreeing()}")
+
+
+def _no_window(summary: Summary) -> UserError:
+    err = UserError("generate: no window was kept (every window disagreed under --agree-only)")
+    err.summary = summary  # a shard of a sharded run hands its counts on (sim.executors)
+    return err
+
+
 def generate_store(cfg: GenerateConfig) -> GenerateResult:
     """Generate windows ``cfg.index_range`` (default ``0:count``) into the store ``cfg.out``.
 
     ``rate``/``window`` default to the selected families' own settings (5 Hz, 8 s for the
-    built-in catalogue). Splits are by group (scenario instance) with the store's exact rule
-    and ``seed``. A summary (label counts, agreement) goes to ``<out>.summary.json``.
+    built-in catalogue). Splits are by group (scenario instance, or episode with
+    ``windows_per_episode``) with the store's exact rule and ``seed``. A summary (label counts,
+    agreement, per family too) goes to ``<out>.summary.json``. With ``agree_only`` the store
+    holds the first ``count`` agreeing window indices.
     """
     from stars.store import write_store
 
     count = None if cfg.count is None else _whole("count", cfg.count, 1)
     seed = _whole("seed", cfg.seed, 0)
     workers = _whole("workers", cfg.workers, 1)
+    per_episode = _whole("windows-per-episode", cfg.windows_per_episode, 1)
     noise = cfg.robot_label_noise
     if not 0.0 <= noise <= 1.0:
         raise UserError(f"--robot-label-noise: expected a probability in [0, 1], got {noise}")
-    paths = cfg.scenario_paths
-    if isinstance(paths, str | Path):
-        paths = (paths,)
-    cat = load_catalogue(None if paths is None else list(paths))
+    paths = catalogue_paths(cfg.scenario_paths, cfg.extra_scenario_paths)
+    cat = load_catalogue(paths)
     fams = select(cat, cfg.scenarios if isinstance(cfg.scenarios, str | None) else list(cfg.scenarios))
     rate, window = cfg.rate, cfg.window
     if rate is None:
@@ -376,28 +564,43 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         window = wins.pop()
     if isinstance(window, int | float) and window > MAX_WINDOW:
         raise UserError(f"--window: at most {MAX_WINDOW:g} s (the scenario files' cap), got {window}")
-    control_setup(rate, window)
+    _, _, steps, _ = control_setup(rate, window)
+    stride_steps = _stride(cfg.stride, float(rate), steps)
+    stride = None if per_episode == 1 or stride_steps == steps else stride_steps / float(rate)
+    episode = (steps + (per_episode - 1) * stride_steps) / float(rate)
+    if episode > MAX_EPISODE:
+        raise UserError(f"--windows-per-episode: {per_episode} windows of {window:g} s, {stride_steps / rate:g} s "
+                        f"apart, need a {episode:g} s episode (at most {MAX_EPISODE:g} s)")
     mix = parse_label_mix(cfg.label_mix) if not isinstance(cfg.label_mix, tuple) else cfg.label_mix
     if mix is not None:
         table = focus_table(fams)
         if not any(w > 0 and table[m] for m, w in mix):
             raise UserError("--label-mix: none of the selected families can express the requested intents")
     ir = cfg.index_range
+    shard_limit = cfg.agree_shard_limit
+    if cfg.agree_only and ir is not None and shard_limit is None:
+        raise UserError(AGREE_SHARD_ERROR)
     a, b = ir if isinstance(ir, tuple) else parse_index_range(ir, DEFAULT_COUNT if count is None else count)
-    if count is not None and ir is not None and b > count:
+    if count is not None and ir is not None and b > count and shard_limit is None:  # agree shards go on
         raise UserError(f"--index-range: {a}:{b} reaches past --count {count} (a shard lies within 0:count)")
+    target, stop = b - a, b  # windows to keep; indices to try
+    if cfg.agree_only and ir is None:
+        stop = a + MAX_AGREE_TRIES * target
+    elif cfg.agree_only and shard_limit:
+        target = min(target, _whole("agree-shard-limit", shard_limit, 0))
     settings = WindowSettings(
         scenarios=tuple(f.name for f in fams),
         scenario_paths=None if paths is None else tuple(str(p) for p in paths),
         seed=seed, rate=float(rate), window=float(window), label_mix=mix,
-        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise))
+        agree_only=bool(cfg.agree_only), robot_label_noise=float(noise),
+        windows_per_episode=per_episode, stride=stride)
     info = dataset_info(settings)
     summary = Summary()
     worker = _Worker(settings)
     out = Path(cfg.out)
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
-    workers = plan_workers(workers, b - a)
+    workers = plan_workers(workers, target)
     strat = None
     if cfg.stratify not in (None, "", "none"):
         from stars.splits import Stratifier, resolve_labels
@@ -408,21 +611,29 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         strat = Stratifier(info, resolve_labels(info, cfg.stratify), cfg.split_fractions, seed)
 
     def windows(batches):
+        # in index order; under --agree-only the first `target` agreeing windows, and the
+        # windows after the last kept one are neither kept nor counted
         for batch in batches:
             for _, sc in batch:
-                if sc is None:
-                    summary.dropped += 1
+                if summary.windows >= target:
+                    return
+                if cfg.agree_only and not agrees(sc):
+                    summary.drop(sc)
                     continue
                 summary.add(sc)
                 yield sc
+        if summary.windows == 0:
+            raise _no_window(summary)
+        if summary.windows < target and shard_limit is None:
+            raise agree_shortfall(summary, target)
 
     # windows go out in batches (those of one shape are simulated in lockstep); with several
     # workers, a few batches each, so that the parent writes while they compute
     if workers == 1:
         size = BATCH_WINDOWS
     else:
-        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-(b - a) // (2 * workers))))
-    chunks = [list(range(k, min(k + size, b))) for k in range(a, b, size)]
+        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-target // (2 * workers))))
+    chunks = episode_chunks(a, stop, size, per_episode)
     pool = None
     try:
         if workers > 1:
@@ -431,28 +642,42 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
             worker._families = fams  # loaded already: forked workers inherit them
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
             pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(), worker))
-            results = pool.imap(_run_batch, chunks)
+            results = _in_order(pool, chunks, ahead=2 * workers + 1)
         else:
             results = map(worker.batch, chunks)
         if strat is None:
             path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
-                               progress=cfg.progress, total=b - a)
+                               progress=cfg.progress, total=target)
         else:
             path = write_store(out, info, strat.watch(windows(results)), splits=strat.splits,
-                               progress=cfg.progress, total=b - a)
+                               progress=cfg.progress, total=target)
     finally:
         if pool is not None:
             pool.terminate()
             pool.join()
     if summary.windows == 0:
-        raise UserError("generate: no window was kept (every window disagreed under --agree-only)")
-
+        raise _no_window(summary)
+    tried = (a, a + summary.tried)
     summary_path = None
     if cfg.summary_file:
         summary_path = Path(str(path) + ".summary.json")
-        _write_json(summary_path, dict(summary.to_dict(), index_range=[a, b], seed=seed))
+        _write_json(summary_path, dict(summary.to_dict(), index_range=list(tried), seed=seed))
     return GenerateResult(path=Path(path), summary=summary, summary_path=summary_path,
-                          index_range=(a, b), workers=workers)
+                          index_range=tried, workers=workers)
+
+
+def _in_order(pool, chunks, ahead: int):
+    """``pool``'s batches of ``chunks`` in order, at most ``ahead`` in flight (so a consumer
+    that stops early, as ``--agree-only`` does, leaves the rest of ``chunks`` unmade)."""
+    from collections import deque
+
+    pending = deque()
+    for chunk in chunks:
+        pending.append(pool.apply_async(_run_batch, (chunk,)))
+        if len(pending) >= ahead:
+            yield pending.popleft().get()
+    while pending:
+        yield pending.popleft().get()
 
 
 _PROCESS_WORKER: _Worker | None = None
@@ -494,9 +719,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("--scenarios", default=None,
                         help="comma-separated family names (default: the whole catalogue; see `stars scenarios`)")
     parser.add_argument("--scenarios-dir", action="append", default=None, metavar="PATH",
+                        help="folder of *.toml families or one file, added to the catalogue (repeatable; a family "
+                             "name that is already defined is an error naming both files)")
+    parser.add_argument("--scenarios-only-dir", action="append", default=None, metavar="PATH",
                         help="folder of *.toml families or one file, instead of the built-in catalogue (repeatable)")
     parser.add_argument("--count", default=None,
-                        help="number of windows (default 1000); with --index-range, the run the shard belongs to")
+                        help="number of windows written (default 1000), whatever --windows-per-episode: "
+                             "ceil(count / K) episodes, the last one cut short; with --index-range, the run "
+                             "the shard belongs to; with --agree-only, the agreeing windows kept")
+    parser.add_argument("--windows-per-episode", default="1", metavar="K",
+                        help="K consecutive windows cut from each simulated episode, one group (so one split), "
+                             "t0 = each window's start (default 1)")
+    parser.add_argument("--stride", default=None, metavar="S",
+                        help="seconds between the starts of an episode's windows, a multiple of 1/rate; less "
+                             "than --window overlaps them (default: the window length)")
     parser.add_argument("--seed", default="0", help="base seed >= 0; window i uses SeedSequence([seed, i]) (default 0)")
     parser.add_argument("--rate", default=None, help="recording rate in Hz, dividing 20 (default: the families', 5)")
     parser.add_argument("--window", default=None,
@@ -507,9 +743,12 @@ def add_arguments(parser) -> None:
                         help="'balanced' (default: focus intent uniform over the five), 'natural' "
                              "(families' own mixtures) or weights such as avoid=2,follow=1,yield=1")
     parser.add_argument("--index-range", default=None, metavar="A:B",
-                        help="generate only windows A..B-1 (a shard; merge shards with `stars merge`)")
+                        help="generate only windows A..B-1 (a shard; merge shards with `stars merge`; any A, B: "
+                             "with --windows-per-episode a shard simulates the episodes its windows come from)")
     parser.add_argument("--agree-only", action="store_true",
-                        help="keep only windows where every pedestrian's observed label equals its cause")
+                        help="keep only windows where every pedestrian's observed label equals its cause: the "
+                             f"first --count such windows, trying at most {MAX_AGREE_TRIES} x count (not with "
+                             "--index-range)")
     parser.add_argument("--robot-label-noise", default="0.0", help="probability of flipping each robot label (default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--stratify", metavar="LABEL", default=None,
@@ -558,10 +797,15 @@ def run(args) -> int:
         rate=_float("rate", args.rate), window=_float("window", args.window),
         workers=_int("workers", args.workers), label_mix=args.label_mix, agree_only=args.agree_only,
         index_range=args.index_range, progress=not args.no_progress,
-        scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
+        scenario_paths=None if args.scenarios_only_dir is None else tuple(args.scenarios_only_dir),
+        extra_scenario_paths=None if args.scenarios_dir is None else tuple(args.scenarios_dir),
+        windows_per_episode=_int("windows-per-episode", args.windows_per_episode),
+        stride=_float("stride", args.stride),
         robot_label_noise=_float("robot-label-noise", args.robot_label_noise), stratify=args.stratify,
     )
     res = gen(cfg)
+    for line in res.summary.low_agreement():  # one line per family and class
+        print(line, file=sys.stderr)
     if cfg.index_range is None:  # one line per label and split that lacks a class
         from stars.splits import resolve_labels, warn_split_gaps
         from stars.store import Store

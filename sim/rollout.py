@@ -58,6 +58,34 @@ class Rollout:
     contacts: int
     """Steps with a robot contact."""
     spec: object = None
+    acted: np.ndarray | None = None
+    """``[N, T]`` seconds each pedestrian's mode controller had been in charge, at each
+    recorded step (cumulative; :func:`engaged_between` reads a window's share)."""
+    passed: np.ndarray | None = None
+    """``[N, T]`` an overtaker had got ahead of the robot, at each recorded step."""
+    min_expressed: float = 1.5
+    """``BehaviourParams.min_expressed`` of the run: controller seconds that make a mode show."""
+
+
+def engaged_between(ro: Rollout, first: int, last: int) -> np.ndarray:
+    """``[N]`` did each pedestrian's mode show between recorded steps ``first`` and ``last``
+    (inclusive): the behaviour's ``engaged`` rule on that span alone.
+
+    The mode's controller was in charge for at least ``min_expressed`` seconds during the span
+    (an overtaker: it got ahead of the robot during the span). Over the whole rollout
+    (``0, T - 1``) this is ``ro.engaged``.
+    """
+    from sim.behaviours import OVERTAKE
+
+    if ro.acted is None:
+        if first == 0 and last == ro.tracks.shape[1] - 1:
+            return ro.engaged
+        raise ValueError("engaged_between: this rollout recorded no per-step controller activity")
+    out = ro.acted[:, last] - ro.acted[:, first] >= ro.min_expressed - 1e-9
+    passed = ro.passed[:, last] & ~ro.passed[:, first]
+    out = np.where(ro.modes == OVERTAKE, passed, out)
+    out[0] = False
+    return out
 
 
 def _segments_to_cells(walls: np.ndarray, origin: np.ndarray, theta: float) -> np.ndarray:
@@ -128,11 +156,16 @@ def rollout(env, policies: dict[str, Callable] | None = None, seed: int | None =
     xy = np.zeros((n, n_rec, 2))
     th = np.zeros((n, n_rec))
     valid = np.zeros((n, n_rec), bool)
+    acted = np.zeros((n, n_rec))
+    passed = np.zeros((n, n_rec), bool)
+    beh = env.behaviour
 
     def record(k):
         xy[:, k] = env.pos
         th[:, k] = env.heading
         valid[:, k] = env.active
+        acted[:, k] = beh.acted[0]
+        passed[:, k] = beh.passed[0]
 
     record(0)
     ret, contacts, step = 0.0, 0, 0
@@ -152,10 +185,11 @@ def rollout(env, policies: dict[str, Callable] | None = None, seed: int | None =
         if step % record_every == 0:
             record(step // record_every)
     return _result(env.spec_now, xy, th, valid, env.behaviour.engaged[0], env.walls,
-                   env.control_rate / record_every, ret, contacts)
+                   env.control_rate / record_every, ret, contacts, acted, passed, beh.p.min_expressed)
 
 
-def _result(spec, xy, th, valid, engaged, walls, rate, ret, contacts) -> Rollout:
+def _result(spec, xy, th, valid, engaged, walls, rate, ret, contacts, acted=None, passed=None,
+            min_expressed=1.5) -> Rollout:
     tracks = np.concatenate([xy, th[..., None]], -1)
     goals = np.asarray(spec.goal, float)
     n = tracks.shape[0]
@@ -164,6 +198,7 @@ def _result(spec, xy, th, valid, engaged, walls, rate, ret, contacts) -> Rollout
         modes=np.asarray(spec.modes, np.int64).copy(), engaged=np.array(engaged, bool),
         goals=goals, walls=np.array(walls, float), robot_attrs=robot_attributes(walls, tracks[0], goals[0]),
         rate=rate, robot_return=float(ret), contacts=int(contacts), spec=spec,
+        acted=acted, passed=passed, min_expressed=float(min_expressed),
     )
 
 
@@ -187,11 +222,16 @@ def rollout_batch(specs, control_rate: float, max_cycles: int, record_every: int
     xy = np.zeros((b, n, n_rec, 2))
     th = np.zeros((b, n, n_rec))
     valid = np.zeros((b, n, n_rec), bool)
+    acted = np.zeros((b, n, n_rec))
+    passed = np.zeros((b, n, n_rec), bool)
+    beh = world.behaviour
 
     def record(k):
         xy[:, :, k] = world.pos
         th[:, :, k] = world.heading
         valid[:, :, k] = world.active
+        acted[:, :, k] = beh.acted
+        passed[:, :, k] = beh.passed
 
     record(0)
     ret, contacts = np.zeros(b), np.zeros(b, np.int64)
@@ -203,7 +243,8 @@ def rollout_batch(specs, control_rate: float, max_cycles: int, record_every: int
             record(step // record_every)
     engaged = world.behaviour.engaged
     rate = float(control_rate) / record_every
-    return [_result(s, xy[k], th[k], valid[k], engaged[k], world.walls[k], rate, ret[k], contacts[k])
+    return [_result(s, xy[k], th[k], valid[k], engaged[k], world.walls[k], rate, ret[k], contacts[k],
+                    acted[k], passed[k], beh.p.min_expressed)
             for k, s in enumerate(specs)]
 
 

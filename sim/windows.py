@@ -75,9 +75,30 @@ def simulate_batch(specs, rate: float = DEFAULT_RATE, window: float = DEFAULT_WI
     return out
 
 
+def window_of(ro, start: int, steps: int):
+    """The rollout ``ro`` cut to its recorded steps ``start .. start + steps - 1``: tracks and
+    validity sliced, ``engaged`` recomputed on that span alone (:func:`sim.rollout.engaged_between`:
+    the label says what the pedestrian does in this window), the robot's attributes made from
+    the window's own first pose. The whole rollout is returned as it is."""
+    from dataclasses import replace
+
+    from sim.rollout import engaged_between, robot_attributes
+
+    if start == 0 and steps == ro.tracks.shape[1]:
+        return ro
+    cut = slice(start, start + steps)
+    tracks = ro.tracks[:, cut]
+    return replace(ro, tracks=tracks, valid=ro.valid[:, cut],
+                   engaged=engaged_between(ro, start, start + steps - 1),
+                   robot_attrs=robot_attributes(ro.walls, tracks[0], ro.goals[0]),
+                   acted=ro.acted[:, cut] if ro.acted is not None else None,
+                   passed=ro.passed[:, cut] if ro.passed is not None else None)
+
+
 def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = None,
-                robot_label_noise: float = 0.0):
-    """A :class:`stars.record.Scenario` with cause, observed and robot labels from a rollout."""
+                robot_label_noise: float = 0.0, t0: float = 0.0):
+    """A :class:`stars.record.Scenario` with cause, observed and robot labels from a rollout
+    (a whole one, or a window of one: :func:`window_of`; ``t0`` its start in the episode)."""
     from sim.rollout import ROBOT_ATTR_DIM
     from stars.labels import label_actions, robot_labels
     from stars.record import Scenario
@@ -99,7 +120,7 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
                 contacts=int(ro.contacts))
     return Scenario(tau=tau, tracks=ro.tracks, valid=ro.valid, node_attrs=attrs,
                     node_labels={NODE_LABEL_CAUSE: cause, NODE_LABEL_OBSERVED: observed},
-                    graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=0.0, meta=meta)
+                    graph_labels=graph, walls=ro.walls, group=group, rate=ro.rate, t0=float(t0), meta=meta)
 
 
 def label_agreement(family, windows: int = 10, seed: int = 0, rate: float = DEFAULT_RATE,
