@@ -5,16 +5,22 @@ from __future__ import annotations
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenarios-dir", action="append", default=None, metavar="PATH",
-                        help="a folder of *.toml family files or one file (repeatable; "
-                             "default: the built-in catalogue)")
+                        help="a folder of *.toml family files or one file, added to the catalogue (repeatable; "
+                             "a family name already defined is an error naming both files)")
+    parser.add_argument("--scenarios-only-dir", action="append", default=None, metavar="PATH",
+                        help="a folder of *.toml family files or one file, instead of the built-in catalogue "
+                             "(repeatable)")
     parser.add_argument("--verbose", "-v", action="store_true",
                         help="also print each family's file and pedestrian groups")
 
 
 def run(args) -> int:
-    from scenarios.catalogue import load_catalogue
+    from scenarios.catalogue import FAMILIES_DIR, load_catalogue
 
-    cat = load_catalogue(args.scenarios_dir)
+    paths = args.scenarios_only_dir
+    if args.scenarios_dir is not None:
+        paths = list(paths or [FAMILIES_DIR]) + list(args.scenarios_dir)
+    cat = load_catalogue(paths)
     print(f"{'family':<24} {'layout':<9} {'peds':<6} {'modes':<42} description")
     for fam in cat.values():
         print(fam.summary())

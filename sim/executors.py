@@ -268,11 +268,11 @@ def generate_sharded(out, executor, shards: int | None = None, **settings):
                     break
                 span = max(align, math.ceil((count - kept) * (lo - a) / max(kept, 1) * 1.1))
             summary = merge_summaries(p[2] for p in parts)
+            if agree and summary.windows < count:
+                raise gen.agree_shortfall(summary, count)
             if summary.windows == 0:
                 raise UserError(f"{EMPTY_SHARD} (every window disagreed under --agree-only)")
             if agree:
-                if summary.windows < count:
-                    raise gen.agree_shortfall(summary, count)
                 j, before = 0, 0
                 while before + parts[j][2].windows < count:
                     before += parts[j][2].windows

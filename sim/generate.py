@@ -622,10 +622,10 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
                     continue
                 summary.add(sc)
                 yield sc
-        if summary.windows == 0:
-            raise _no_window(summary)
         if summary.windows < target and shard_limit is None:
             raise agree_shortfall(summary, target)
+        if summary.windows == 0:
+            raise _no_window(summary)
 
     # windows go out in batches (those of one shape are simulated in lockstep); with several
     # workers, a few batches each, so that the parent writes while they compute
