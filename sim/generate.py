@@ -277,7 +277,8 @@ class _Worker:
         return self.batch([i])[0]
 
     def batch(self, indices) -> list[tuple[int, object]]:
-        """``(i, Scenario)`` for each window ``i``; the episodes of one shape are simulated in
+        """``(i, Scenario)`` for each window ``i`` (``None`` for a later window of an episode in
+        which no step sees the robot and a pedestrian together); the episodes of one shape are simulated in
         lockstep (the bytes of a window do not depend on its batch).
 
         Window ``i`` is window ``k = i % K`` of episode ``e = i // K`` (K windows per
@@ -296,6 +297,9 @@ class _Worker:
             e, k = divmod(int(i), k_per)
             rng, fam, focus, _ = eps[e]
             ro = window_of(ros[e], k * cfg.stride_steps, cfg.steps)
+            if k_per > 1 and not (ro.valid.sum(axis=0) >= 2).any():
+                out.append((int(i), None))  # everyone but the robot has left: no window to write
+                continue
             meta = {"family": fam.name, "index": int(i), "seed": int(cfg.seed),
                     "focus": focus, "layout": fam.layout.name, "style": ro.spec.style}
             if k_per > 1:
@@ -342,6 +346,8 @@ class Summary:
         self.dropped = 0
         self.tried = 0
         """Window indices looked at (kept or dropped)."""
+        self.empty = 0
+        """Later windows of an episode not written: no step saw two agents together."""
         self.agents: list[int] = []
 
     def add(self, sc):
@@ -378,6 +384,7 @@ class Summary:
         self.windows += other.windows
         self.dropped += other.dropped
         self.tried += other.tried
+        self.empty += other.empty
         self.agents.extend(other.agents)
 
     def low_agreement(self, threshold: float = AGREEMENT_WARN,
@@ -409,7 +416,7 @@ class Summary:
         cm = self.confusion
         agree = _per_class(cm)
         return {
-            "windows": self.windows, "dropped_disagreeing": self.dropped,
+            "windows": self.windows, "dropped_disagreeing": self.dropped, "empty_windows": self.empty,
             "families": dict(sorted(self.families.items())),
             "cause_counts": {m: int(cm[i].sum()) for i, m in enumerate(ACTIONS)},
             "observed_counts": {m: int(cm[:, i].sum()) for i, m in enumerate(ACTIONS)},
@@ -525,7 +532,8 @@ def agree_shortfall(summary: Summary, count: int) -> UserError:
 
 
 def _no_window(summary: Summary) -> UserError:
-    err = UserError("generate: no window was kept (every window disagreed under --agree-only)")
+    err = UserError("generate: no window was kept (every window disagreed under --agree-only, "
+                    "or saw no pedestrian beside the robot)")
     err.summary = summary  # a shard of a sharded run hands its counts on (sim.executors)
     return err
 
@@ -615,14 +623,18 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         # windows after the last kept one are neither kept nor counted
         for batch in batches:
             for _, sc in batch:
-                if summary.windows >= target:
+                if cfg.agree_only and summary.windows >= target:
                     return
+                if sc is None:
+                    summary.empty += 1
+                    summary.tried += 1
+                    continue
                 if cfg.agree_only and not agrees(sc):
                     summary.drop(sc)
                     continue
                 summary.add(sc)
                 yield sc
-        if summary.windows < target and shard_limit is None:
+        if cfg.agree_only and summary.windows < target and shard_limit is None:
             raise agree_shortfall(summary, target)
         if summary.windows == 0:
             raise _no_window(summary)
@@ -806,6 +818,10 @@ def run(args) -> int:
     res = gen(cfg)
     for line in res.summary.low_agreement():  # one line per family and class
         print(line, file=sys.stderr)
+    if res.summary.empty:
+        print(f"warning: {res.summary.empty} later windows of an episode saw no pedestrian beside the robot "
+              "(all had left) and were not written; a shorter --stride or fewer --windows-per-episode "
+              "avoids them", file=sys.stderr)
     if cfg.index_range is None:  # one line per label and split that lacks a class
         from stars.splits import resolve_labels, warn_split_gaps
         from stars.store import Store

@@ -78,8 +78,9 @@ def test_agree_only_keeps_agreeing_windows(tmp_path):
     for w in ws:
         c, o = w.node_labels["cause"], w.node_labels["observed"]
         assert np.array_equal(c[o >= 0], o[o >= 0])
-    assert res.summary.windows + res.summary.dropped == 12 and res.summary.windows == len(ws)
-    assert res.index_range == (0, 12) and res.summary_path == tmp_path / "s.h5.summary.json"
+    # exactly --count windows: further indices are tried for those that disagreed
+    assert res.summary.windows == len(ws) == 12
+    assert res.index_range == (0, 12 + res.summary.dropped) and res.summary_path == tmp_path / "s.h5.summary.json"
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -1,13 +1,15 @@
 """`stars generate --windows-per-episode K --stride S`: K windows of one simulated episode as one
 group, each labelled on its own span; determinism over workers and shards; the viewer's view."""
 
+import json
+
 import numpy as np
 import pytest
 
 import sim.generate as gen
 from sim.executors import SerialExecutor, generate_sharded, split_range
 from sim.rollout import Rollout, engaged_between
-from sim.windows import sample_episode, simulate_batch, window_of
+from sim.windows import simulate_batch, window_of
 from stars.cli import main
 from stars.labels import label_actions
 from stars.store import Store, merge_stores
@@ -158,3 +160,23 @@ def test_viewer_gets_k_latent_points_per_agent_in_time_order(tmp_path):
     np.testing.assert_allclose(lt.times, [8.0, 12.0, 16.0])  # each window's end
     for a in range(len(lt.keys)):
         assert lt.xy[a, :, 1].tolist() == [0.0, 4.0, 8.0]
+
+
+def test_windows_after_everyone_left_are_counted_not_written(tmp_path, capsys):
+    """frontal_approach pedestrians walk out of a 32 s episode well before its end."""
+    rc = main(["generate", "--out", str(tmp_path / "e.h5"), "--count", "8", "--no-progress", "--scenarios",
+               "frontal_approach", "--windows-per-episode", "4", "--stride", "8"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "were not written" in err
+    summary = json.loads((tmp_path / "e.h5.summary.json").read_text())
+    ws, _ = read(tmp_path / "e.h5")
+    assert summary["windows"] == len(ws) and summary["empty_windows"] == 8 - len(ws) > 0
+    for w in ws:  # every written window sees the robot and a pedestrian together
+        assert (w.valid.sum(axis=0) >= 2).any()
+    # the skipped ones are exactly those: the same episodes cut by hand
+    settings = gen.WindowSettings(scenarios=("frontal_approach",), seed=0)
+    worker = gen._Worker(settings)
+    kept = []
+    for e, ro in enumerate(simulate_batch([worker._episode(e)[3] for e in range(2)], 5.0, 32.0)):
+        kept += [4 * e + k for k in range(4) if (ro.valid[:, 40 * k:40 * k + 40].sum(0) >= 2).any()]
+    assert [w.meta["index"] for w in ws] == kept
