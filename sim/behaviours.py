@@ -154,13 +154,13 @@ class CrowdBehaviour:
         self.leader = np.stack([c["leader"] for c in ctx])
         self.link = np.stack([c["link"] for c in ctx])
         self.yield_target = np.stack([c["yield_target"] for c in ctx])
-        self.pause_at = np.stack([c["pause"][:, 0] for c in ctx])
-        self.pause_len = np.stack([c["pause"][:, 1] for c in ctx])
-        self.pause_left = np.zeros((b, n))
-        self.paused = np.zeros((b, n), bool)  # the pause began
+        self.ped_pause_at = np.stack([c["pause"][:, 0] for c in ctx])
+        self.ped_pause_len = np.stack([c["pause"][:, 1] for c in ctx])
+        self.ped_pause_left = np.zeros((b, n))
+        self.ped_paused = np.zeros((b, n), bool)  # the pause began
         self.offset = None  # beside links: the offset from the leader, fixed at the first step
         self._has_link = bool((self.link > 0).any())
-        self._has_pause = bool(np.isfinite(self.pause_at).any())
+        self._has_pause = bool(np.isfinite(self.ped_pause_at).any())
         self._has_ped_yield = bool((self.yield_target > 0).any())
         self._lead = np.maximum(self.leader, 0)
         self._rows = np.arange(b)[:, None]
@@ -430,15 +430,15 @@ class CrowdBehaviour:
         the robot is within ``pause_clear`` and has not passed), for ``pause_len`` seconds."""
         p = self.p
         clear = (dist > p.pause_clear) | (along < -p.yield_release)
-        start = (~self.paused & active & (self.t >= self.pause_at) & clear
+        start = (~self.ped_paused & active & (self.t >= self.ped_pause_at) & clear
                  & (self.modes == NOT_CONSIDER) & (self.leader < 0))
         if start.any():
-            self.paused |= start
-            self.pause_left = np.where(start, self.pause_len, self.pause_left)
-        on = self.pause_left > 0
+            self.ped_paused |= start
+            self.ped_pause_left = np.where(start, self.ped_pause_len, self.ped_pause_left)
+        on = self.ped_pause_left > 0
         if not on.any():
             return v
-        self.pause_left = np.where(on, self.pause_left - self.dt, self.pause_left)
+        self.ped_pause_left = np.where(on, self.ped_pause_left - self.dt, self.ped_pause_left)
         return np.where(on[..., None], v * p.yield_speed, v)
 
     def _links(self, v, v_social, pos, vel, active):

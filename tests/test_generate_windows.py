@@ -76,7 +76,7 @@ def test_windows_are_consecutive_cuts_of_one_episode(tmp_path):
         assert len({s for w, s in zip(ws, splits, strict=True) if w.group == g}) == 1
     # independent: roll episode 1 out by hand for 16 s and cut it
     settings = gen.WindowSettings(scenarios=tuple(FAMS.split(",")), seed=1)
-    rng, fam, focus, spec = gen._Worker(settings)._episode(1)
+    rng, fam, focus, spec, _ = gen._Worker(settings)._episode(1)
     (ro,) = simulate_batch([spec], 5.0, 16.0)
     for k in range(3):
         w = ws[3 + k]
