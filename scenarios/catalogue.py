@@ -42,7 +42,8 @@ At this density the sampler still places everyone apart and contacts stay within
 denser starts begin overlapped (tens of centimetres) and a packed box pushes bodies through
 walls (measured in docs/simulator.md)."""
 
-_TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians", "weight"}
+_TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "pedestrians", "weight",
+             "robot_styles"}
 _WINDOW_KEYS = {"length", "rate"}
 _ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
 _GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name",
@@ -234,7 +235,8 @@ class GroupSpec:
     name: str = ""
     leader: str = ""
     """Context: ``""`` (none), ``"first"`` (the group's first pedestrian leads the others) or the
-    name of the group whose pedestrians lead this one's; linked pedestrians ignore the robot,
+    name of the group whose pedestrians lead this one's (each follows the one nearest its start;
+    a queue chains from the first); linked pedestrians ignore the robot,
     move with their leader (``link``) and take its label (docs/labels.md, "Context labels")."""
     link: str = "beside"
     """How linked pedestrians move with their leader: one of :data:`LINKS`."""
@@ -266,6 +268,9 @@ class Family:
     weight: float = 1.0
     """Weight of the family in the draw among the families that can express a window's focus
     intent (the default mix makes the one-pedestrian families rare this way)."""
+    robot_styles: tuple[str, ...] | None = None
+    """The robot style profiles (``--robot-style``) its windows may draw from; ``None``: all;
+    ``()``: none, the family's own robot (a family whose labels hang on the robot's timing)."""
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -423,8 +428,9 @@ class Family:
                         d = np.linalg.norm(pos[members] - pos[heads[0]], axis=1)
                         chain = members[np.argsort(d, kind="stable")]
                         leader[chain] = np.concatenate([heads[:1], chain[:-1]])
-                    else:
-                        leader[members] = heads[np.arange(len(members)) % len(heads)]
+                    else:  # each with the head nearest its start
+                        d = np.linalg.norm(pos[members][:, None] - pos[heads][None], axis=-1)
+                        leader[members] = heads[np.argmin(d, axis=1)]
                     link[members] = LINK_CODE[g.link]
                     modes[members] = nc
             own = idx[leader[idx] < 0]
@@ -714,8 +720,12 @@ def parse_family(data: dict, where: str, default_name: str = "") -> Family:
     if not isinstance(desc, str) or not isinstance(ref, str):
         _fail(where, "description", "expected a string")
     weight = _number(where, "weight", data.get("weight", 1.0), 0.0, 1e6)
+    styles = data.get("robot_styles")
+    if styles is not None and (not isinstance(styles, list) or not all(isinstance(x, str) for x in styles)):
+        _fail(where, "robot_styles", f"expected a list of robot style profile names, got {styles!r}")
     return Family(name=name, description=desc, layout=layout, robot=robot, groups=groups,
-                  window=length, rate=rate, reference=ref, path=where, weight=weight)
+                  window=length, rate=rate, reference=ref, path=where, weight=weight,
+                  robot_styles=None if styles is None else tuple(styles))
 
 
 def check_rate(rate, where: str) -> float:

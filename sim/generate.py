@@ -305,9 +305,11 @@ class _Worker:
             weights = dict(cfg.label_mix)
         fam = fams[k]
         spec, style = sample_episode(fam, rng, focus, weights), None
-        if cfg.robot_style != "family":  # from its own stream, so that no draw of the family's moves
-            style, values = draw_robot_style(self.robot_styles(),
-                                             np.random.default_rng(np.random.SeedSequence([cfg.seed, i, 1])))
+        styles = self.robot_styles() if cfg.robot_style != "family" else ()
+        if fam.robot_styles is not None:  # the profiles the family allows
+            styles = tuple(s for s in styles if s.name in fam.robot_styles)
+        if styles:  # from its own stream, so that no draw of the family's moves
+            style, values = draw_robot_style(styles, np.random.default_rng(np.random.SeedSequence([cfg.seed, i, 1])))
             spec = apply_robot_style(spec, values)
         return rng, fam, focus, spec, style
 
@@ -626,8 +628,13 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
     if robot_style not in ("varied", "family") and not Path(robot_style).is_file():
         raise UserError(f"--robot-style: expected 'varied', 'family' or a TOML file of profiles, "
                         f"got {robot_style!r} (no such file)")
-    if robot_style != "family":
-        load_robot_styles(None if robot_style == "varied" else robot_style)  # bad files fail here, once
+    if robot_style != "family":  # bad files fail here, once
+        known = {st.name for st in load_robot_styles(None if robot_style == "varied" else robot_style)}
+        for f in fams:
+            unknown = sorted(set(f.robot_styles or ()) - known)
+            if unknown:
+                raise UserError(f"{f.path}: robot_styles: unknown profile {unknown[0]!r} "
+                                f"(profiles: {', '.join(sorted(known))})")
     stride_steps = _stride(cfg.stride, float(rate), steps)
     stride = None if per_episode == 1 or stride_steps == steps else stride_steps / float(rate)
     episode = (steps + (per_episode - 1) * stride_steps) / float(rate)

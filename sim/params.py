@@ -88,7 +88,7 @@ class BehaviourParams:
     """Gain (1/s) pulling a linked pedestrian to its place beside or behind its leader."""
     link_gap: float = 0.8
     """Free gap (m, surface to surface) a ``behind`` link keeps behind its leader."""
-    link_max_offset: float = 1.3
+    link_max_offset: float = 1.2
     """Longest offset (m) a ``beside`` link keeps from its leader (its start offset, shortened)."""
     pause_clear: float = 7.0
     """A pause (a stop not caused by the robot) starts only with the robot at least this far (m)."""

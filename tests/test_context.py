@@ -103,7 +103,8 @@ def test_sampled_links_point_at_the_leaders():
     spec = f.sample(np.random.default_rng(3))
     # agents: robot 0, leaders 1-2, beside 3-5, queue 6-8
     assert spec.leader[:3].tolist() == [-1, -1, -1]
-    assert spec.leader[3:6].tolist() == [1, 2, 1]  # round robin over the leaders
+    near = 1 + np.argmin(np.linalg.norm(spec.pos[3:6, None] - spec.pos[None, 1:3], axis=-1), axis=1)
+    assert spec.leader[3:6].tolist() == near.tolist()  # each with the leader nearest its start
     assert spec.link.tolist() == [0, 0, 0, 1, 1, 1, 2, 2, 2]
     chain = spec.leader[6:9]
     assert sorted(chain.tolist()) == sorted([1] + [k for k in range(6, 9) if k != _last(chain)])
