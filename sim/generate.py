@@ -306,7 +306,8 @@ class _Worker:
         fam = fams[k]
         spec, style = sample_episode(fam, rng, focus, weights), None
         styles = self.robot_styles() if cfg.robot_style != "family" else ()
-        if fam.robot_styles is not None:  # the profiles the family allows
+        if fam.robot_styles is not None and cfg.robot_style == "varied":  # the built-in profiles
+            # the family allows (a style file of the user's own applies to every family)
             styles = tuple(s for s in styles if s.name in fam.robot_styles)
         if styles:  # from its own stream, so that no draw of the family's moves
             style, values = draw_robot_style(styles, np.random.default_rng(np.random.SeedSequence([cfg.seed, i, 1])))
@@ -630,7 +631,7 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
                         f"got {robot_style!r} (no such file)")
     if robot_style != "family":  # bad files fail here, once
         known = {st.name for st in load_robot_styles(None if robot_style == "varied" else robot_style)}
-        for f in fams:
+        for f in fams if robot_style == "varied" else ():
             unknown = sorted(set(f.robot_styles or ()) - known)
             if unknown:
                 raise UserError(f"{f.path}: robot_styles: unknown profile {unknown[0]!r} "

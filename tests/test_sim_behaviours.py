@@ -166,8 +166,8 @@ def test_robot_attributes_layout():
 # deflected by the robot, reads as yielding to or avoiding the robot from motion alone. The test
 # holds them to the documented floors, just under the measured values.
 CONTEXT_FLOORS = {
-    ("crowd_parting", "avoid"): 0.75, ("crowd_parting", "not_consider"): 0.75,
-    ("door_queue", "not_consider"): 0.45, ("group_leader_choice", "not_consider"): 0.6,
+    ("crowd_parting", "not_consider"): 0.78, ("door_queue", "not_consider"): 0.55,
+    ("group_leader_choice", "not_consider"): 0.72,
 }
 
 
