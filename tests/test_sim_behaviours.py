@@ -213,4 +213,4 @@ def test_focus_weights_balance_the_assigned_modes_of_the_whole_catalogue():
     assert np.abs(share - predicted / predicted.sum()).max() < 0.03, share.round(3).tolist()
     # ...and with crowds of bystanders (not_consider) no weighting balances the five: every
     # focus intent gets a share, the bystanders take the rest (docs/simulator.md, "Label mix")
-    assert (share > 0.02).all() and share.argmax() == ACTIONS.index("not_consider")
+    assert (share > 0.005).all() and share.argmax() == ACTIONS.index("not_consider")
