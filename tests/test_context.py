@@ -308,3 +308,38 @@ def test_context_family_windows_carry_pair_labels_and_label_everyone(name):
         assert len(linked)
         head = chain_head(ro.spec.leader)
         np.testing.assert_array_equal(sc.node_labels["cause"][linked], sc.node_labels["cause"][head[linked]])
+
+
+def test_a_context_store_has_the_six_pair_labels_and_the_same_bytes_with_two_workers(tmp_path):
+    from sim.generate import GenerateConfig, generate_store
+    from stars.store import Store
+
+    kw = dict(scenarios="group_gives_way,crowd_parting", count=6, seed=4, progress=False)
+    a = generate_store(GenerateConfig(out=tmp_path / "a.h5", **kw)).path
+    b = generate_store(GenerateConfig(out=tmp_path / "b.h5", workers=2, **kw)).path
+    assert a.read_bytes() == b.read_bytes()
+    with Store(a) as st:
+        assert set(st.info.pair_label_vocabs) == {
+            "same_group", "follows", "yields_to", "observed_same_group", "observed_follows", "observed_yields_to"}
+        same = st.pair_label_array("same_group")
+        assert (same == 1).any() and (same == 0).any()
+    # a store of families without context keeps no pair labels (and its old bytes)
+    c = generate_store(GenerateConfig(out=tmp_path / "c.h5", scenarios="crowd_navigation", count=2, progress=False)).path
+    with Store(c) as st:
+        assert st.info.pair_label_vocabs == {}
+
+
+def test_the_default_mix_is_crowded_and_labels_everyone(tmp_path):
+    """Issue 12's targets, measured on 400 windows in docs/simulator.md (median 10, 31%); here
+    120 windows with a margin."""
+    from sim.generate import GenerateConfig, generate_store
+    from stars.store import Store
+
+    path = generate_store(GenerateConfig(out=tmp_path / "d.h5", count=120, seed=0, progress=False)).path
+    with Store(path) as st:
+        scs = list(st)
+    n = np.array([sc.num_agents for sc in scs])
+    assert np.median(n) >= 8 and (n >= 12).mean() >= 0.25, (np.median(n), (n >= 12).mean())
+    for sc in scs:
+        hum = sc.tau == 1
+        assert (sc.node_labels["cause"][hum] >= 0).all() and (sc.node_labels["observed"][hum] >= 0).all()
