@@ -614,7 +614,7 @@ def _check_context(where: str, groups: tuple[GroupSpec, ...]):
             if ref == g.name:
                 _fail(where, f"pedestrians[{i}].{what}", f"a group cannot name itself ({ref!r}); "
                       "use leader = \"first\" for a group led by its first pedestrian")
-    for i, g in enumerate(groups):
+    for i in range(len(groups)):
         seen, k = {i}, i
         while groups[k].leader not in ("", "first"):
             k = names.index(groups[k].leader)

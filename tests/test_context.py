@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from scenarios.catalogue import load_catalogue, parse_family
-from sim.context import chain_head, cause_labels, pair_truth
+from sim.context import cause_labels, chain_head, pair_truth
 from stars.context_labels import context_actions
 from stars.errors import UserError
 from stars.labels import label_actions
@@ -204,8 +204,6 @@ def test_a_queue_keeps_its_gaps_behind_its_head():
 
 
 def test_a_pause_waits_until_the_robot_has_passed():
-    from scenarios.catalogue import ACTIONS as A  # noqa: F401  (same vocabulary)
-
     f = fam(group("stroll", count=[1, 1], modes={"not_consider": 1.0}, start={"rect": [2.0, 2.2, 1.8, 2.0]},
                   goal={"rect": [2.0, 2.2, 6.0, 6.2]}, speed=[0.4, 0.4],
                   pause={"chance": 1.0, "at": [0.0, 0.0], "seconds": [2.0, 2.0]}),
