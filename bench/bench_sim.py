@@ -317,7 +317,7 @@ def _generate_table(a, out):
         two = bench_generate(sc, a.windows, 2, mix)
         two["speedup"] = one["seconds"] / two["seconds"]
         gen[name] = {"1": one, "2": two}
-        label = "all 12" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
+        label = "the default mix" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
         for g in (one, two):
             print(f"| {label} | {mix} | {g['median_agents']:g} | {g['workers']} | {g['seconds']:.1f} | "
                   f"{g['cpu_parent_seconds']:.1f} + {g['cpu_worker_seconds']:.1f} | {g['windows_per_s']:.1f} | "
