@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from evaluation.fmt import METRIC_NAMES, md, pct
+from evaluation.fmt import METRIC_NAMES, beyond_footnote, md, pct, row
 
 DOMINANT = 0.9
 """A class holding more than this share of a task's items gets a caveat."""
@@ -212,11 +212,13 @@ def caveats(res, views: list[TaskView]) -> list[dict]:
     return out
 
 
-def _best_cell(v: TaskView, methods: list[str], k: int) -> str:
+def _best_cell(v: TaskView, methods: list[str], k: int, beyond=(), shown=None) -> str:
     if not methods:
         return "-"
     m, x = _best(v, methods, k)
-    return f"{md(m)} {x:.3f}"
+    if shown is not None:
+        shown.append(m)
+    return f"{row(m, beyond)} {x:.3f}"
 
 
 def summary_markdown(res, views: list[TaskView], found: list[dict]) -> str:
@@ -227,15 +229,19 @@ def summary_markdown(res, views: list[TaskView], found: list[dict]) -> str:
     head = "| Task | headline | chance | " + " | ".join(f"{pct(fr[k])}: best STARS | {pct(fr[k])}: best other"
                                                         for k in ks) + " |"
     lines = ["## Summary", "", head, "|---|---|---|" + "---|---|" * len(ks)]
+    beyond, shown = getattr(res, "beyond_paper", {}), []
     for v in views:
         stars = [m for m in v.mean if is_stars(m)]
         others = [m for m in v.mean if not is_stars(m)]
         ch = "-" if v.chance is None else f"{v.chance:.3f}"
-        cells = [f"{_best_cell(v, stars, k)} | {_best_cell(v, others, k)}" for k in ks]
+        cells = [f"{_best_cell(v, stars, k, beyond, shown)} | {_best_cell(v, others, k, beyond, shown)}"
+                 for k in ks]
         metric = METRIC_NAMES.get(v.task.headline, v.task.headline)
         lines.append(f"| {v.task.name} | {metric} | {ch} | " + " | ".join(cells) + " |")
     lines += ["", "Chance: the headline of the best predictor that ignores its input (best constant "
               "class or stratified guess; average precision: the positive share), on the scored items.", ""]
+    if any(m in beyond for m in shown):
+        lines += [beyond_footnote(list(dict.fromkeys(shown)), beyond), ""]
     if found:
         lines += ["Caveats (found automatically):", ""] + [f"- {c['text']}" for c in found]
     else:

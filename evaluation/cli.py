@@ -48,6 +48,10 @@ def add_arguments(parser):
                              "raw-attributes raw-linear (default: weighted-random mlp random-encoder)")
     parser.add_argument("--ablations", nargs="*", default=None, metavar="NAME",
                         help="robot bystander (default: none)")
+    parser.add_argument("--no-edge-readout", action="store_true",
+                        help="no edge-aware rows: on node tasks every run and random encoder otherwise also "
+                             "gets a row '<name> (edge-aware)' reading [z_r || z_i || e_ri || e_ir], beyond "
+                             "the paper (default: off, i.e. the edge-aware rows are shown)")
     parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out", "kfold"),
                         help="split: the store's train/val/test; leave-one-group-out: each "
                              "group (scene) is the test set in turn, the probe trained on the others; "
@@ -131,6 +135,8 @@ def build_experiment(args):
         exp.baselines = list(args.baselines)
     if args.ablations is not None:
         exp.ablations = list(args.ablations)
+    if args.no_edge_readout:
+        exp.edge_readout = False
     if args.protocol is not None:
         exp.protocol = args.protocol
     for name in ("inner_val_fraction", "folds", "repeats", "bootstrap"):

@@ -10,6 +10,7 @@ An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for e
     seeds = 10
     baselines = ["weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder"]
     ablations = ["robot", "bystander"]
+    edge_readout = true                     # node tasks: also [z_r || z_i || e_ri || e_ir] (beyond the paper)
     protocol = "split"                      # or "leave-one-group-out", or "kfold" (folds x repeats)
     pair_readouts = ["zcat", "zsym", "pre-mp", "raw"]   # pair tasks (e.g. same_group) only
 
@@ -73,6 +74,9 @@ class Experiment:
     """Baselines to run (see ``BASELINES``)."""
     ablations: list[str] = field(default_factory=list)
     """Readout ablations of every run: ``robot`` (z_r only), ``bystander`` (mean z_h / z_i only)."""
+    edge_readout: bool = True
+    """Node tasks: beside Eq. 7's ``[z_r || z_i]``, a row ``<run> (edge-aware)`` per run and random
+    encoder reading ``[z_r || z_i || e_ri || e_ir]`` (beyond the paper; one more encoding pass)."""
     class_weight: bool = False
     """Balanced class weights in the probes' and MLP's loss."""
     probe: dict = field(default_factory=dict)
@@ -152,6 +156,8 @@ class Experiment:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise UserError(f"{where}: {name} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.edge_readout, bool):
+            raise UserError(f"{where}: edge_readout must be true or false, got {self.edge_readout!r}")
         if not 0.0 < float(self.inner_val_fraction) < 1.0:
             raise UserError(f"{where}: inner_val_fraction must be in (0, 1), got {self.inner_val_fraction!r}")
         _ = self.seed_list

@@ -9,6 +9,12 @@ instances (one per pretrained run for ``run`` and ``random-encoder``, one otherw
 - ``apply(ctx, inst, state, td)``: score one task fold, appending rows to ``ctx.res``;
 - a task of a level it does not score is skipped, with ``skip_note`` once in the report.
 
+Per-run methods (``run``, ``random-encoder``) add, on node tasks, the edge-aware readout
+``[z_r || z_i || e_ri || e_ir]`` as a row of its own (``<label> (edge-aware)``, beyond the paper,
+``Experiment.edge_readout``): their ``prepare`` then also encodes each member's robot-pair edge
+states (:func:`evaluation.readout.encode_edge_states`), with the very model whose latents the
+paper's row reads (for the random encoder, the same random initialisation).
+
 ``run_experiment`` loops over the planned instances and the task folds; the progress bar has
 one step per (instance, fold), so its total is :func:`num_steps` of the plan.
 
@@ -37,7 +43,7 @@ from evaluation.baselines import (
 )
 from evaluation.context import Context, features, prior_scores
 from evaluation.pairs import LABELS as PAIR_LABELS
-from evaluation.readout import node_readout
+from evaluation.readout import edge_node_readout, encode_edge_states, node_readout
 from evaluation.results import TaskData
 
 if TYPE_CHECKING:
@@ -45,6 +51,12 @@ if TYPE_CHECKING:
 
 LEVELS = ("node", "graph", "pair")
 LABEL_KINDS = ("binary", "multiclass")
+EDGE_SUFFIX = " (edge-aware)"
+"""Row-label suffix of the edge-aware node readout (beyond the paper)."""
+EDGE_READS = ("the edge-aware node readout [z_r || z_i || e_ri || e_ir]: the paper's [z_r || z_i] with the "
+              "states of the pairs (robot, i) and (i, robot) (He: after message passing; Ho: the edge "
+              "encoder's embedding; zeros for a pair never observed together)")
+"""What an edge-aware row reads (``Results.beyond_paper``, the report's footnote)."""
 PAIR_SKIP = "node and graph tasks only (pair tasks use the pair readouts and the raw pooled edge features)."
 
 
@@ -66,6 +78,17 @@ class Instance:
     """The members' pretraining seeds (a seed folder), ``None`` for one run."""
     run_name: str = ""
     """Per-run methods: the STARS row of its run (``STARS-He``)."""
+
+
+@dataclass
+class Encoded:
+    """What a per-run instance's ``prepare`` encodes: per member run, its latents and (node tasks
+    with the edge-aware readout) its robot-pair edge states."""
+
+    lats: list
+    """``stars.encode.Latents`` per member."""
+    edges: list | None = None
+    """``stars.encode.PairLatents`` per member (:func:`evaluation.readout.encode_edge_states`), or ``None``."""
 
 
 @dataclass(frozen=True)
@@ -138,10 +161,10 @@ def _member_probes(ctx: Context, inst: Instance, lats: list, td: TaskData, suffi
                 pretrain_seeds=[p for p in inst.pretrain_seeds for _ in ctx.seeds])
 
 
-def _latent_rows(ctx: Context, inst: Instance, lats: list, td: TaskData, ablations=()):
-    """The frozen latents of a run's members (or random encoders): pair readouts, or Eq. 7 and
-    its ablations."""
-    it = td.items
+def _latent_rows(ctx: Context, inst: Instance, enc: Encoded, td: TaskData, ablations=()):
+    """The frozen latents of a run's members (or random encoders): pair readouts, or Eq. 7, the
+    edge-aware readout (node tasks) and the ablations."""
+    it, lats = td.items, enc.lats
     if td.task.level == "pair":
         from evaluation.pairs import pair_readout
 
@@ -153,6 +176,11 @@ def _latent_rows(ctx: Context, inst: Instance, lats: list, td: TaskData, ablatio
         return
     _member_probes(ctx, inst, lats, td, "", "full",
                    lambda lat: features(lat.mu, lat.window, lat.node, lat.tau, ctx.robot, td))
+    if enc.edges is not None and td.task.level == "node":
+        ctx.res.beyond_paper[inst.label + EDGE_SUFFIX] = EDGE_READS
+        _member_probes(ctx, inst, list(zip(lats, enc.edges, strict=True)), td, EDGE_SUFFIX, "edge",
+                       lambda le: edge_node_readout(le[0].mu, le[0].window, le[0].node, le[0].tau, ctx.robot,
+                                                    it.window, it.node, le[1]))
     if ctx.want_plots and td.task.level == "node" and td.task.name not in inst.plotted:
         inst.plotted.add(td.task.name)
         ctx.plots.append((inst.label, td, lats[0]))
@@ -225,16 +253,28 @@ def _member_name(inst: Instance, k: int) -> str:
     return inst.label if inst.pretrain_seeds is None else f"{inst.label} (pretraining seed {inst.pretrain_seeds[k]})"
 
 
+def _encoded(ctx, inst, models: list) -> Encoded:
+    """Latents of each member model and, where the edge-aware rows are asked for and a node task
+    comes, its robot-pair edge states (one more pass over the store)."""
+    lats = [_encode(ctx, m, _member_name(inst, k)) for k, m in enumerate(models)]
+    if not (ctx.exp.edge_readout and any(td.task.level == "node" for td in ctx.tds)):
+        return Encoded(lats)
+    edges = []
+    for k, m in enumerate(models):
+        ctx.bar.note(f"edge states {_member_name(inst, k)}")
+        edges.append(encode_edge_states(m, ctx.exp.data, batch_size=ctx.exp.batch_size))
+    return Encoded(lats, edges)
+
+
 def _run_latents(ctx, inst):
-    return [_encode(ctx, m.loaded, _member_name(inst, k)) for k, m in enumerate(inst.members)]
+    return _encoded(ctx, inst, [m.loaded for m in inst.members])
 
 
 def _random_encoder_latents(ctx, inst):
     # one run: seeded by the first label seed (as before seed folders); a seed folder: one random
     # initialisation per pretraining seed, seeded by it
     seeds = [ctx.seeds[0]] if inst.pretrain_seeds is None else inst.pretrain_seeds
-    return [_encode(ctx, random_encoder(m, s), _member_name(inst, k))
-            for k, (m, s) in enumerate(zip(inst.members, seeds, strict=True))]
+    return _encoded(ctx, inst, [random_encoder(m, s) for m, s in zip(inst.members, seeds, strict=True)])
 
 
 def _supervised(ctx, inst, state, td):
@@ -264,7 +304,7 @@ REGISTRY: dict[str, Method] = {m.name: m for m in (
     Method("run", "STARS: the run's frozen mu, Eq. 7 readouts (pair readouts for pair tasks), linear probes",
            LEVELS, per_run=True, label=lambda name: name,
            prepare=_run_latents,
-           apply=lambda ctx, inst, lats, td: _latent_rows(ctx, inst, lats, td, ctx.exp.ablations)),
+           apply=lambda ctx, inst, enc, td: _latent_rows(ctx, inst, enc, td, ctx.exp.ablations)),
     Method("pair-raw", "the 8 edge features of (i, j) and (j, i), each averaged over its valid steps",
            ("pair",), label=PAIR_LABELS["raw"], apply=_pair_raw),
     Method("weighted-random", "each prediction drawn from the subset's training-label distribution",

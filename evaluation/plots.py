@@ -2,7 +2,8 @@
 
 Every method keeps its colour across reports (:mod:`evaluation.style`); the band is the mean ±
 std over seeds, clipped to [0, 1] (the metric's range); a dotted black line marks the task's
-chance level (:mod:`evaluation.chance`) when it is known.
+chance level (:mod:`evaluation.chance`) when it is known. A row beyond the paper (the edge-aware
+readout) says so in the legend.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ def efficiency_figure(res, task, look: dict, fold_label: str = "", chance: float
         mean = np.array([look[(m, task.name, task.headline, f)]["mean"] for f in res.fractions])
         std = np.array([look[(m, task.name, task.headline, f)]["std"] for f in res.fractions])
         st = method_style(m)
-        ax.plot(x, mean, marker=st["marker"], linestyle=st["linestyle"], color=st["color"], label=m)
+        ax.plot(x, mean, marker=st["marker"], linestyle=st["linestyle"], color=st["color"],
+                label=m + (" (beyond the paper)" if m in getattr(res, "beyond_paper", {}) else ""))
         ax.fill_between(x, np.clip(mean - std, 0.0, 1.0), np.clip(mean + std, 0.0, 1.0), alpha=0.15,
                         color=st["color"])
     if chance is not None:

@@ -29,9 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.caveats import TaskView, caveats, summary_markdown
-from evaluation.fmt import METRIC_NAMES
+from evaluation.fmt import BEYOND, METRIC_NAMES, beyond_footnote
 from evaluation.fmt import md as _md
 from evaluation.fmt import pct as _pct
+from evaluation.fmt import row as _row
 from evaluation.plots import efficiency_figure, save_figure
 from evaluation.results import Results
 from evaluation.seedstats import lookup as pretrain_lookup
@@ -49,7 +50,8 @@ def _has_folds(res: Results) -> bool:
 
 
 def summarise(res: Results) -> list[dict]:
-    """Mean and standard deviation (over seeds, ddof=0) per method, task, metric, fraction (and fold)."""
+    """Mean and standard deviation (over seeds, ddof=0) per method, task, metric, fraction (and fold);
+    a row of a method beyond the paper (``Results.beyond_paper``) carries ``beyond_paper: true``."""
     groups: dict[tuple, list[float]] = {}
     for r in res.rows:
         groups.setdefault((r["method"], r["task"], r["metric"], r["fraction"], r.get("fold")), []).append(r["value"])
@@ -60,6 +62,8 @@ def summarise(res: Results) -> list[dict]:
                    std=float(a.std()), n=int(a.size))
         if fold is not None:
             row["fold"] = fold
+        if m in res.beyond_paper:
+            row["beyond_paper"] = True
         out.append(row)
     return out
 
@@ -162,8 +166,9 @@ def headline_table(res: Results, task, summary, metric: str | None = None) -> st
             note = f" ({k} pretraining x {n // k} {'label ' + unit if unit == 'seeds' else unit})"
         else:
             note = "" if n == n_max else f" ({n} {unit})"
-        lines.append(f"| {_md(m)}{note} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        lines.append(f"| {_row(m, res.beyond_paper)}{note} | " + " | ".join(cells) + " |")
+    foot = beyond_footnote(methods, res.beyond_paper)
+    return "\n".join(lines) + (f"\n\n{foot}" if foot else "")
 
 
 TRANSPOSE_GROUPS = 8
@@ -188,7 +193,7 @@ def fold_table(res: Results, task, summary, fraction: float) -> str:
 
     unit = " F1 / AP" if pair else ""
     if len(folds) > TRANSPOSE_GROUPS:
-        lines = [f"| Held-out group{unit} | " + " | ".join(_md(m) for m in methods) + " |",
+        lines = [f"| Held-out group{unit} | " + " | ".join(_row(m, res.beyond_paper) for m in methods) + " |",
                  "|---|" + "---|" * len(methods)]
         for g in [*folds, "mean", "pooled"]:
             label = {"mean": "**mean**", "pooled": "**pooled**"}.get(g, g)
@@ -198,7 +203,7 @@ def fold_table(res: Results, task, summary, fraction: float) -> str:
              "|---|" + "---|" * (len(folds) + 2)]
     for m in methods:
         cells = [cell(m, g) for g in [*folds, "mean", "pooled"]]
-        lines.append(f"| {_md(m)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_row(m, res.beyond_paper)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -215,7 +220,7 @@ def class_table(res: Results, task, summary, fraction: float) -> str:
         if (m, task.name, metrics[0], fraction) not in look:
             continue
         cells = [f"{look[(m, task.name, k, fraction)]['mean']:.3f}" for k in metrics]
-        lines.append(f"| {_md(m)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_row(m, res.beyond_paper)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -289,6 +294,9 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
               "(Eq. 7: graph `[z_r || mean z_h]`, node `[z_r || z_i]`; pair tasks: the pair readouts "
               f"named in the method), {stopping}; nested stratified label subsets shared by every "
               "method of a seed. Mean ± std over seeds; best mean per column in bold." + ci, ""]
+    if res.beyond_paper:
+        parts += [beyond_footnote(res.methods, res.beyond_paper) + f" Rows marked {BEYOND} are probed like the "
+                  "others, on the same label subsets.", ""]
     counts = res.extra.get("counts", {})
     fold_counts = res.extra.get("fold_counts", {})
     for task in res.tasks:
@@ -400,6 +408,7 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
             "headline": res.headline, "intervals": res.intervals,
             "interval_units": [dict(task=k[0], fold=k[1], groups=v) for k, v in res.interval_units.items()],
             "pretrain_seeds": res.pretrain_seeds, "pretrain_summary": psummary, "random_of": res.random_of,
+            "beyond_paper": res.beyond_paper,
             "chance": res.chance, "class_counts": res.class_counts, "caveats": found},
             indent=1, sort_keys=True, default=str))
         if plots:

@@ -94,6 +94,8 @@ class Results:
     """``{method: its pretraining seeds}`` of the methods whose rows carry ``pretrain_seed``."""
     random_of: dict[str, str] = field(default_factory=dict)
     """``{random-encoder row: the STARS row of the run whose architecture it copies}``."""
+    beyond_paper: dict[str, str] = field(default_factory=dict)
+    """``{row: what it reads}`` of the rows that go beyond the paper (the edge-aware readout)."""
     class_counts: dict[str, dict] = field(default_factory=dict)
     """``{task: {"all": items per class, "folds": {fold: {train, val, test: items per class}}}}``
     (the store's split is the fold ``""``); see :meth:`record_classes`."""

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluation.fmt import md, pct
+from evaluation.fmt import pct
+from evaluation.fmt import row as _row
 
 
 def pretrain_summary(res) -> list[dict]:
@@ -57,7 +58,8 @@ def pretrain_table(res, task, psummary, fold: str | None) -> str:
         s0 = look[(m, task.name, metric, fr[0])]
         cells = [f"{look[(m, task.name, metric, f)]['mean']:.3f} ± {look[(m, task.name, metric, f)]['std']:.3f}"
                  for f in fr]
-        lines.append(f"| {md(m)} | {', '.join(map(str, s0['pretrain_seeds']))} | " + " | ".join(cells) + " |")
+        lines.append(f"| {_row(m, res.beyond_paper)} | {', '.join(map(str, s0['pretrain_seeds']))} | "
+                     + " | ".join(cells) + " |")
     last = fr[-1]
     per = ["", f"Each pretraining seed's mean over label seeds at {pct(last)} of the labels:", "",
            "| Method | " + " | ".join(f"seed {s}" for s in look[(methods[0], task.name, metric, last)]["pretrain_seeds"])
@@ -67,5 +69,5 @@ def pretrain_table(res, task, psummary, fold: str | None) -> str:
         s = look[(m, task.name, metric, last)]
         if s["pretrain_seeds"] != look[(methods[0], task.name, metric, last)]["pretrain_seeds"]:
             continue  # another seed set: its row is in the table above
-        per.append(f"| {md(m)} | " + " | ".join(f"{v:.3f}" for v in s["per_seed"]) + " |")
+        per.append(f"| {_row(m, res.beyond_paper)} | " + " | ".join(f"{v:.3f}" for v in s["per_seed"]) + " |")
     return "\n".join(lines + per)
