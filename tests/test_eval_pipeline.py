@@ -67,8 +67,8 @@ def test_every_method_sees_the_same_subsets(toy, monkeypatch):
     d, store, run = toy
     exp = ex.Experiment(data=str(store), runs=[str(run)], seeds=2, fractions=[0.2, 0.5, 1.0],
                         baselines=["weighted-random", "mlp"], latent_plots=False,
-                        mlp={"max_epochs": 3})
-    ex.run_experiment(exp, progress=False)
+                        mlp={"max_epochs": 3}, edge_readout=False)  # one probe per task (edge rows:
+    ex.run_experiment(exp, progress=False)           # tests/test_edge_readout_eval.py)
     # per task (cause, fast): the probe, the random baseline and the MLP got identical levels
     for k in range(2):
         np.testing.assert_array_equal(seen["probe"][k], seen["random"][k])

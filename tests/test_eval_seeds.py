@@ -48,8 +48,11 @@ def test_rows_carry_the_pretraining_seed(report):
     assert {r["pretrain_seed"] for r in rows if r["method"] == "Weighted random"} == {""}
     rnd = [r for r in rows if r["method"] == "Random encoder (He)"]
     assert {int(r["pretrain_seed"]) for r in rnd} == set(SEEDS)
-    assert res["pretrain_seeds"] == {"STARS-He": list(SEEDS), "Random encoder (He)": list(SEEDS)}
-    assert res["random_of"] == {"Random encoder (He)": "STARS-He"}
+    # the edge-aware rows (node tasks, beyond the paper) are measured over the seeds too
+    assert res["pretrain_seeds"] == {m: list(SEEDS) for m in ("STARS-He", "Random encoder (He)", "STARS-He (edge-aware)",
+                                                              "Random encoder (He) (edge-aware)")}
+    assert res["random_of"] == {"Random encoder (He)": "STARS-He",
+                                "Random encoder (He) (edge-aware)": "STARS-He (edge-aware)"}
     # one method, one interval per fraction (the K runs pooled), not one per run
     iv = [i for i in res["intervals"] if i["method"] == "STARS-He" and i["task"] == "cause"]
     assert sorted(i["fraction"] for i in iv) == [0.2, 1.0]
@@ -86,8 +89,9 @@ def test_each_seed_run_is_probed_as_it_would_be_alone(seeded, report, tmp_path):
     for p in (0, 1):
         alone, _, _ = _evaluate(store, runs / f"seed-{p}", tmp_path / f"alone{p}")
         key = lambda r: (r["task"], r["metric"], r["fraction"], r["seed"])  # noqa: E731
-        mine = {key(r): r["value"] for r in rows if r["method"] == "STARS-He" and r["pretrain_seed"] == str(p)}
-        assert mine == {key(r): r["value"] for r in alone if r["method"] == "STARS-He"}
+        for m in ("STARS-He", "STARS-He (edge-aware)"):
+            mine = {key(r): r["value"] for r in rows if r["method"] == m and r["pretrain_seed"] == str(p)}
+            assert mine and mine == {key(r): r["value"] for r in alone if r["method"] == m}
         if p == 0:  # a single run's random encoder is seeded by the first label seed, 0: the same init
             mine = {key(r): r["value"] for r in rows if r["method"] == "Random encoder (He)"
                     and r["pretrain_seed"] == "0"}
