@@ -52,6 +52,10 @@ def add_arguments(parser):
                         help="no edge-aware rows: on node tasks every run and random encoder otherwise also "
                              "gets a row '<name> (edge-aware)' reading [z_r || z_i || e_ri || e_ir], beyond "
                              "the paper (default: off, i.e. the edge-aware rows are shown)")
+    parser.add_argument("--no-certificate", action="store_true",
+                        help="no context certificate: for node tasks the report otherwise gives the macro F1 "
+                             "of a local probe (own track, two robot edges) against a whole-graph probe on "
+                             "the raw inputs (docs/labels.md) (default: off, i.e. the certificate is shown)")
     parser.add_argument("--protocol", default=None, choices=("split", "leave-one-group-out", "kfold"),
                         help="split: the store's train/val/test; leave-one-group-out: each "
                              "group (scene) is the test set in turn, the probe trained on the others; "
@@ -137,6 +141,8 @@ def build_experiment(args):
         exp.ablations = list(args.ablations)
     if args.no_edge_readout:
         exp.edge_readout = False
+    if args.no_certificate:
+        exp.certificate = False
     if args.protocol is not None:
         exp.protocol = args.protocol
     for name in ("inner_val_fraction", "folds", "repeats", "bootstrap"):
@@ -189,6 +195,8 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
                 if str(rd) not in exp.runs:
                     exp.runs.append(str(rd))
         res = run_experiment(exp, out_dir=scratch, progress=progress, threads=n_threads)
+        if exp.certificate:
+            add_certificate(res, exp.data)
         with Store(exp.data) as s:
             desc = f"`{exp.data}` (dataset {s.info.name!r}, {len(s)} windows)"
         dirs = {"latents": scratch / "latents"}
@@ -198,6 +206,24 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     return out
+
+
+CERTIFICATE_WINDOWS = 3000
+"""Windows (a seeded subset) the report's context certificate reads."""
+
+
+def add_certificate(res, store: str) -> None:
+    """The context certificate of the experiment's node tasks into ``res.extra["certificate"]``."""
+    import dataclasses
+
+    from evaluation.certificate import certificate
+    from stars.store import Store
+
+    with Store(store) as s:
+        names = [t.name for t in res.tasks if t.level == "node" and t.name in s.info.node_label_vocabs]
+    if names:
+        rows = certificate(store, tasks=names, max_windows=CERTIFICATE_WINDOWS, seed=0)
+        res.extra["certificate"] = [dataclasses.asdict(r) for r in rows]
 
 
 def run_predictions(args) -> int:

@@ -11,6 +11,7 @@ An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for e
     baselines = ["weighted-random", "mlp", "autoencoder", "random-forest", "random-encoder"]
     ablations = ["robot", "bystander"]
     edge_readout = true                     # node tasks: also [z_r || z_i || e_ri || e_ir] (beyond the paper)
+    certificate = true                      # node tasks: the context certificate of the probed store
     protocol = "split"                      # or "leave-one-group-out", or "kfold" (folds x repeats)
     pair_readouts = ["zcat", "zsym", "pre-mp", "raw"]   # pair tasks (e.g. same_group) only
 
@@ -77,6 +78,9 @@ class Experiment:
     edge_readout: bool = True
     """Node tasks: beside Eq. 7's ``[z_r || z_i]``, a row ``<run> (edge-aware)`` per run and random
     encoder reading ``[z_r || z_i || e_ri || e_ir]`` (beyond the paper; one more encoding pass)."""
+    certificate: bool = True
+    """Node tasks: the report's context certificate (:mod:`evaluation.certificate`: a local
+    against a whole-graph linear probe on the raw inputs), on at most 3000 windows of the store."""
     class_weight: bool = False
     """Balanced class weights in the probes' and MLP's loss."""
     probe: dict = field(default_factory=dict)
@@ -156,6 +160,8 @@ class Experiment:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise UserError(f"{where}: {name} must be an integer >= {low}, got {v!r}")
+        if not isinstance(self.certificate, bool):
+            raise UserError(f"{where}: certificate must be true or false, got {self.certificate!r}")
         if not isinstance(self.edge_readout, bool):
             raise UserError(f"{where}: edge_readout must be true or false, got {self.edge_readout!r}")
         if not 0.0 < float(self.inner_val_fraction) < 1.0:

@@ -21,6 +21,7 @@ its spread over pretraining seeds (:mod:`evaluation.seedstats`). ``plots=False``
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import shutil
@@ -297,6 +298,8 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
     if res.beyond_paper:
         parts += [beyond_footnote(res.methods, res.beyond_paper) + f" Rows marked {BEYOND} are probed like the "
                   "others, on the same label subsets.", ""]
+    if res.extra.get("certificate"):
+        parts += certificate_markdown(res.extra["certificate"])
     counts = res.extra.get("counts", {})
     fold_counts = res.extra.get("fold_counts", {})
     for task in res.tasks:
@@ -371,6 +374,20 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
     parts += ["Every number: `results.csv` (one row per method, task, metric, fraction and seed) and "
               "`results.json` (the same plus means and standard deviations).", ""]
     return "\n".join(parts)
+
+
+def certificate_markdown(rows: list[dict]) -> list[str]:
+    """The "Context certificate" section (rows: :class:`evaluation.certificate.CertificateRow` as dicts)."""
+    from evaluation.certificate import CertificateRow, format_table
+
+    names = {f.name for f in dataclasses.fields(CertificateRow)}
+    table = format_table([CertificateRow(**{k: v for k, v in r.items() if k in names}) for r in rows])
+    return ["## Context certificate", "",
+            "How much each node task needs context, on the raw inputs: macro F1 of a linear probe on the "
+            "pedestrian's own track and its two edges with the robot (local) against the same probe plus "
+            "context pooled from every other agent (whole); context F1 uses the store's ground-truth pair "
+            "labels (docs/labels.md, \"Context certificate\"). A gap near 0 says the task can be read "
+            "without the graph.", "", table, ""]
 
 
 def _slug(s: str) -> str:

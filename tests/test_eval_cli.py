@@ -4,6 +4,7 @@ through stars.progress (no carriage return off a terminal, --no-progress), --thr
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -106,3 +107,25 @@ def test_quickstart_folder_is_documented_and_ignored():
 def test_quickstart_threads_refused(capsys, tmp_path):
     assert main(["quickstart", "--out", str(tmp_path / "q"), "--threads", "0", "--no-progress"]) == 2
     assert "--threads 0" in capsys.readouterr().err and not (tmp_path / "q").exists()
+
+
+def test_the_report_carries_the_context_certificate_of_node_tasks(tmp_path):
+    """On by default for node tasks (the same rows as `stars info --certificate` gives), off with
+    --no-certificate; graph tasks get none."""
+    from evaluation.certificate import certificate
+    from sim.generate import GenerateConfig, generate_store
+    from stars.cli import main
+
+    store = generate_store(GenerateConfig(out=tmp_path / "g.h5", count=40, seed=2, progress=False)).path
+    base = ["evaluate", "--data", str(store), "--fractions", "1.0", "--seeds", "1", "--baselines",
+            "weighted-random", "--no-plots", "--no-progress"]
+    assert main([*base, "--tasks", "cause", "intention", "--out", str(tmp_path / "r")]) == 0
+    res = json.loads((tmp_path / "r" / "results.json").read_text())
+    rows = res["extra"]["certificate"]
+    assert [r["task"] for r in rows] == ["cause"]
+    want = certificate(store, tasks=["cause"], max_windows=3000, seed=0)[0]
+    assert rows[0]["local_f1"] == pytest.approx(want.local_f1) and rows[0]["whole_f1"] == pytest.approx(want.whole_f1)
+    assert "## Context certificate" in (tmp_path / "r" / "report.md").read_text()
+    assert main([*base, "--tasks", "cause", "--no-certificate", "--out", str(tmp_path / "s")]) == 0
+    assert "certificate" not in json.loads((tmp_path / "s" / "results.json").read_text())["extra"]
+    assert "## Context certificate" not in (tmp_path / "s" / "report.md").read_text()

@@ -1,6 +1,7 @@
 """The evaluation-registry refactor changed no number: every report equals the fixture written
 before it (`tests/fixtures/evaluation/make_fixtures.py`); since then, only the edge-aware rows
-(beyond the paper, on by default for node tasks) were added."""
+(beyond the paper, on by default for node tasks) and the context certificate of node tasks
+(`extra["certificate"]`) were added."""
 
 from __future__ import annotations
 
@@ -54,4 +55,7 @@ def test_results_json_equals_the_fixture(outputs, name, key):
     got = outputs[name][key]
     if key == "methods":
         got = [m for m in got if not m.endswith(EDGE)]
+    if key == "extra" and "certificate" in got:  # added since, for node tasks (the report's certificate)
+        got = {k: v for k, v in got.items() if k != "certificate"}
+        assert "certificate" not in EXPECTED[name][key]
     assert got == EXPECTED[name][key]
