@@ -96,16 +96,18 @@ def default_tasks(info: DatasetInfo) -> list[Task]:
 
 def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
                     name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Labelled unordered pairs ``(window, i, j, y)``, ``i < j``: the one listing,
-    :func:`stars.datasets.pairs.unordered_pairs`."""
-    from stars.datasets.pairs import unordered_pairs as listing
+    """Labelled pairs ``(window, i, j, y)`` of pair label ``name``: unordered (``i < j``) for a
+    symmetric label, ordered (``i != j``) for a directed one such as ``follows``; the one
+    listing, :func:`stars.datasets.pairs.labelled_pairs`."""
+    from stars.datasets.pairs import labelled_pairs
 
-    return listing(num_agents, labels, where, name)
+    return labelled_pairs(num_agents, labels, where, name)
 
 
 @dataclass
 class PairLabels:
-    """The labelled unordered pairs (``i < j``) of one pair label."""
+    """The labelled pairs of one pair label: unordered (``i < j``), or ordered for a directed label
+    (:data:`stars.vocab.DIRECTED_PAIR_LABELS`)."""
 
     window: np.ndarray
     i: np.ndarray

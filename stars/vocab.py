@@ -22,3 +22,7 @@ ROBOT_LABELS: tuple[str, ...] = ("competence", "surprise", "intention")
 
 SAME_GROUP = "same_group"
 """Pair label: do i and j walk in one group (OpenTraj groups.txt); vocabulary ("no", "yes")."""
+
+DIRECTED_PAIR_LABELS: tuple[str, ...] = ("follows", "yields_to", "observed_follows", "observed_yields_to")
+"""Pair labels of a direction (``i`` follows ``j``, ``i`` gives way to ``j``): their items are
+the ordered pairs ``(i, j)``, ``i != j``; every other pair label is symmetric (items ``i < j``)."""

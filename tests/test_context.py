@@ -341,3 +341,14 @@ def test_the_default_mix_is_crowded_and_labels_everyone(tmp_path):
     for sc in scs:
         hum = sc.tau == 1
         assert (sc.node_labels["cause"][hum] >= 0).all() and (sc.node_labels["observed"][hum] >= 0).all()
+
+
+def test_directed_pair_labels_are_listed_as_ordered_pairs():
+    from evaluation.tasks import unordered_pairs as listing
+
+    lab = np.full((3, 3), -1)
+    lab[1, 2], lab[2, 1] = 1, 0  # 1 follows 2, 2 does not follow 1
+    w, i, j, y = listing(np.array([3]), lab.ravel(), "t", "follows")
+    assert list(zip(i.tolist(), j.tolist(), y.tolist(), strict=True)) == [(1, 2, 1), (2, 1, 0)]
+    with pytest.raises(UserError, match="not symmetric"):  # a symmetric label must agree both ways
+        listing(np.array([3]), lab.ravel(), "t", "same_group")

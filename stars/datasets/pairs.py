@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from stars.errors import UserError
+from stars.vocab import DIRECTED_PAIR_LABELS
 
 
 def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
@@ -43,3 +44,29 @@ def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "st
     y = np.where(a >= 0, a, b)
     keep = y >= 0
     return w_u[keep], i_u[keep], j_u[keep], y[keep]
+
+
+def ordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
+                  name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Labelled ordered pairs ``(window, i, j, y)``, ``i != j``, of a directed pair label
+    (same input as :func:`unordered_pairs`): ``y`` is the label of ``(i, j)`` as stored."""
+    n = np.asarray(num_agents, dtype=np.int64)
+    labels = np.asarray(labels, dtype=np.int64)
+    sizes = n * n
+    if labels.shape[0] != int(sizes.sum()):
+        raise UserError(f"{where}: pair label {name!r} has {labels.shape[0]} entries, "
+                        f"expected {int(sizes.sum())} (N x N per window)")
+    off = np.concatenate([[0], np.cumsum(sizes)])
+    win = np.repeat(np.arange(n.size), sizes)
+    local = np.arange(int(off[-1])) - off[win]
+    i, j = local // n[win], local % n[win]
+    keep = (i != j) & (labels >= 0)
+    return win[keep], i[keep], j[keep], labels[keep]
+
+
+def labelled_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
+                   name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The items of pair label ``name``: :func:`ordered_pairs` for a directed label
+    (:data:`stars.vocab.DIRECTED_PAIR_LABELS`), else :func:`unordered_pairs`."""
+    fn = ordered_pairs if name in DIRECTED_PAIR_LABELS else unordered_pairs
+    return fn(num_agents, labels, where, name)
