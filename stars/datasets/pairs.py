@@ -13,15 +13,8 @@ from stars.errors import UserError
 from stars.vocab import DIRECTED_PAIR_LABELS
 
 
-def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
-                    name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Labelled unordered pairs from the ``N x N`` pair labels of every window.
-
-    ``num_agents [W]``; ``labels [sum N^2]`` window by window, row-major, ``-1`` = none (the
-    diagonal is ignored), as ``Store.pair_label_array(name, diagonal=True)`` returns them.
-    Returns ``(window, i, j, y)`` with ``i < j``: a pair is labelled when either direction is;
-    both directions labelled and different is a :class:`UserError` (the label must be symmetric).
-    """
+def _entries(num_agents, labels, where: str, name: str):
+    """``(n, labels, offsets, window, i, j)`` of every stored entry (``N x N`` per window, row-major)."""
     n = np.asarray(num_agents, dtype=np.int64)
     labels = np.asarray(labels, dtype=np.int64)
     sizes = n * n
@@ -31,7 +24,19 @@ def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "st
     off = np.concatenate([[0], np.cumsum(sizes)])
     win = np.repeat(np.arange(n.size), sizes)
     local = np.arange(int(off[-1])) - off[win]
-    i, j = local // n[win], local % n[win]
+    return n, labels, off, win, local // n[win], local % n[win]
+
+
+def unordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "store",
+                    name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Labelled unordered pairs from the ``N x N`` pair labels of every window.
+
+    ``num_agents [W]``; ``labels [sum N^2]`` window by window, row-major, ``-1`` = none (the
+    diagonal is ignored), as ``Store.pair_label_array(name, diagonal=True)`` returns them.
+    Returns ``(window, i, j, y)`` with ``i < j``: a pair is labelled when either direction is;
+    both directions labelled and different is a :class:`UserError` (the label must be symmetric).
+    """
+    n, labels, off, win, i, j = _entries(num_agents, labels, where, name)
     up = np.flatnonzero(i < j)
     w_u, i_u, j_u = win[up], i[up], j[up]
     a = labels[up]
@@ -50,16 +55,7 @@ def ordered_pairs(num_agents: np.ndarray, labels: np.ndarray, where: str = "stor
                   name: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Labelled ordered pairs ``(window, i, j, y)``, ``i != j``, of a directed pair label
     (same input as :func:`unordered_pairs`): ``y`` is the label of ``(i, j)`` as stored."""
-    n = np.asarray(num_agents, dtype=np.int64)
-    labels = np.asarray(labels, dtype=np.int64)
-    sizes = n * n
-    if labels.shape[0] != int(sizes.sum()):
-        raise UserError(f"{where}: pair label {name!r} has {labels.shape[0]} entries, "
-                        f"expected {int(sizes.sum())} (N x N per window)")
-    off = np.concatenate([[0], np.cumsum(sizes)])
-    win = np.repeat(np.arange(n.size), sizes)
-    local = np.arange(int(off[-1])) - off[win]
-    i, j = local // n[win], local % n[win]
+    _, labels, _, win, i, j = _entries(num_agents, labels, where, name)
     keep = (i != j) & (labels >= 0)
     return win[keep], i[keep], j[keep], labels[keep]
 
