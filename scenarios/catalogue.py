@@ -273,6 +273,12 @@ class Family:
     ``()``: none, the family's own robot (a family whose labels hang on the robot's timing)."""
 
     @property
+    def has_context(self) -> bool:
+        """Does a group link pedestrians to leaders, or give them pauses or pedestrian yield
+        targets (a context family, docs/simulator.md; its windows carry pair labels)?"""
+        return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None for g in self.groups)
+
+    @property
     def modes(self) -> tuple[str, ...]:
         """The modes any of its pedestrians can take, in vocabulary order."""
         have = {m for g in self.groups for m, w in g.modes.items() if w > 0}
@@ -385,7 +391,9 @@ class Family:
             waypoints[i] = np.array(pts)
         is_robot = np.arange(n) == 0
         style = {k: float(rng.uniform(*getattr(r, k))) for k in ("clearance", "hesitation", "jerkiness")}
-        context = self._context(rng, counts, np.array(modes, np.int64), np.array(pos, float))
+        modes = np.array(modes, np.int64)
+        context = (self._context(rng, counts, modes, np.array(pos, float)) if self.has_context
+                   else dict(modes=modes, leader=None, link=None, yield_target=None, pause=None))
         return EpisodeSpec(
             family=self.name, layout=self.layout.name, walls=self.layout.walls.copy(),
             pos=np.array(pos, float), waypoints=waypoints, speed=np.array(speed, float),
@@ -481,7 +489,8 @@ class EpisodeSpec:
     window: float = 8.0
     rate: float = 5.0
     leader: np.ndarray | None = None
-    """``[N]`` the agent each pedestrian moves with (``-1``: none; context families)."""
+    """``[N]`` the agent each pedestrian moves with (``-1``: none); ``None`` (and so the three
+    below): not a context family."""
     link: np.ndarray | None = None
     """``[N]`` how it moves with its leader: 0 none, 1 beside (keeps its offset), 2 behind."""
     yield_target: np.ndarray | None = None

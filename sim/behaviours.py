@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.context import BESIDE
 from sim.geometry import StateGeometry, Walls, state_geometry
 from sim.params import BehaviourParams
 from stars.vocab import ACTIONS
@@ -160,11 +161,14 @@ class CrowdBehaviour:
         self.ped_paused = np.zeros((b, n), bool)  # the pause began
         self.offset = None  # beside links: the offset from the leader, fixed at the first step
         self._has_link = bool((self.link > 0).any())
-        self._has_pause = bool(np.isfinite(self.ped_pause_at).any())
+        # only a not_consider pedestrian who walks by itself pauses (the sampler gives pauses to
+        # no one else; a hand-made episode might)
+        self._pausable = np.isfinite(self.ped_pause_at) & (self.modes == NOT_CONSIDER) & (self.leader < 0)
+        self._has_pause = bool(self._pausable.any())
         self._has_ped_yield = bool((self.yield_target > 0).any())
         self._lead = np.maximum(self.leader, 0)
         self._rows = np.arange(b)[:, None]
-        self.goals = np.stack([np.asarray(s.goal, float) for s in specs])
+        self.goals = np.stack([np.asarray(s.goal, float) for s in specs]) if self._has_ped_yield else None
 
     @property
     def engaged(self) -> np.ndarray:
@@ -413,7 +417,7 @@ class CrowdBehaviour:
         j = np.maximum(self.yield_target, 0)
         pj, vj = pos[self._rows, j], vel[self._rows, j]
         d, sp = _unit(vj)
-        d = np.where((sp > 0.15)[..., None], d, _unit(self._goal_of(j) - pj)[0])
+        d = np.where((sp > 0.15)[..., None], d, _unit(self.goals[self._rows, j] - pj)[0])
         rel = pos - pj
         along_j = (rel * d).sum(-1)
         dist_j = _norm(rel)
@@ -421,17 +425,12 @@ class CrowdBehaviour:
         return (np.where(ped, along_j, along), np.where(ped, dist_j, dist),
                 np.where(ped, active[self._rows, j], robot_on))
 
-    def _goal_of(self, j):
-        """``[B, N, 2]`` the goal (last waypoint) of agent ``j[b, i]``."""
-        return self.goals[self._rows, j]
-
     def _pause(self, v, active, dist, along):
         """A stop for a reason other than the robot: once, from ``pause_at`` on (postponed while
         the robot is within ``pause_clear`` and has not passed), for ``pause_len`` seconds."""
         p = self.p
         clear = (dist > p.pause_clear) | (along < -p.yield_release)
-        start = (~self.ped_paused & active & (self.t >= self.ped_pause_at) & clear
-                 & (self.modes == NOT_CONSIDER) & (self.leader < 0))
+        start = self._pausable & ~self.ped_paused & active & (self.t >= self.ped_pause_at) & clear
         if start.any():
             self.ped_paused |= start
             self.ped_pause_left = np.where(start, self.ped_pause_len, self.ped_pause_left)
@@ -454,10 +453,10 @@ class CrowdBehaviour:
             off = pos - lp
             n = _norm(off)
             self.offset = off * np.minimum(1.0, p.link_max_offset / np.maximum(n, 1e-9))[..., None]
-        u, dn = _unit(lp - pos)
+        u = _unit(lp - pos)[0]
         gap = p.link_gap + self.radius + self.radius[self._rows, lead]
         behind = lp - gap[..., None] * u
-        anchor = np.where((self.link == 1)[..., None], lp + self.offset, behind)
+        anchor = np.where((self.link == BESIDE)[..., None], lp + self.offset, behind)
         v_l = lv + p.link_gain * (anchor - pos) + v_social
         return np.where(on[..., None], v_l, v)
 

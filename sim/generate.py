@@ -226,9 +226,8 @@ def pair_label_vocabs() -> dict[str, tuple[str, ...]]:
 
 
 def has_context(families) -> bool:
-    """Does some family link pedestrians to leaders, or give them pauses or pedestrian yield targets?"""
-    return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None
-               for f in families for g in f.groups)
+    """Is some family a context family (:attr:`scenarios.catalogue.Family.has_context`)?"""
+    return any(f.has_context for f in families)
 
 
 def dataset_info(cfg: WindowSettings):

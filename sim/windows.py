@@ -108,8 +108,7 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
     tau[0] = 0
     attrs = np.zeros((n, ROBOT_ATTR_DIM), np.float32)
     attrs[0] = ro.robot_attrs
-    ctx = ro.spec.context() if ro.spec is not None else None
-    if ctx is None or not _has_context(ctx):
+    if ro.spec is None or ro.spec.leader is None:  # not a context family
         cause = np.where(ro.engaged, ro.modes, NOT_CONSIDER)
         cause[0] = -1
         observed = label_actions(ro.tracks, ro.valid, 0, ro.rate)
@@ -119,6 +118,7 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
         from stars.context_labels import context_actions
         from stars.pair_labels import observed_pair_labels
 
+        ctx = ro.spec.context()
         cause = cause_labels(ro.modes, ro.engaged, ctx["leader"], ctx["yield_target"])
         seen = observed_pair_labels(ro.tracks, ro.valid, ro.rate)
         observed = context_actions(ro.tracks, ro.valid, 0, ro.rate, pairs=seen)
@@ -135,11 +135,6 @@ def to_scenario(ro, group: str, meta: dict, rng: np.random.Generator | None = No
                     node_labels={NODE_LABEL_CAUSE: cause, NODE_LABEL_OBSERVED: observed},
                     graph_labels=graph, pair_labels=pairs, walls=ro.walls, group=group, rate=ro.rate,
                     t0=float(t0), meta=meta)
-
-
-def _has_context(ctx: dict) -> bool:
-    """Does an episode use leaders, pedestrian yield targets or pauses (a context family)?"""
-    return bool((ctx["leader"] >= 0).any() or (ctx["yield_target"] > 0).any() or np.isfinite(ctx["pause"]).any())
 
 
 def label_agreement(family, windows: int = 10, seed: int = 0, rate: float = DEFAULT_RATE,

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stars.labels import LabelParams, _velocity, label_actions
+from stars.labels import LabelParams, _velocity, label_actions, speed_drop
 from stars.pair_labels import FOLLOWS, YIELDS_TO, PairLabelParams, observed_pair_labels
 from stars.vocab import ACTIONS, SAME_GROUP
 
@@ -58,9 +58,7 @@ def slow_steps(tracks: np.ndarray, valid: np.ndarray, rate: float, params: Label
     p = params or LabelParams()
     h = max(1, int(round(p.vel_window_s * rate / 2)))
     vel, ok = _velocity(np.asarray(tracks, float)[..., :2], np.asarray(valid, bool), h, rate)
-    speed = np.where(ok, np.hypot(vel[..., 0], vel[..., 1]), 0.0)
-    peak = np.maximum.accumulate(speed, axis=1)
-    return ok & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
+    return speed_drop(np.hypot(vel[..., 0], vel[..., 1]), ok, p.yield_speed_ratio, p.yield_min_ref_speed)[0]
 
 
 def slowed_down(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:

@@ -257,6 +257,13 @@ def _held_heading(vel: np.ndarray, moving: np.ndarray, fallback: np.ndarray) -> 
     return np.where(moving.any(axis=1, keepdims=True), held, fallback)
 
 
+def speed_drop(speed: np.ndarray, ok: np.ndarray, ratio: float, min_ref: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(slow [N, T], peak [N, T])``: the speed is below ``ratio`` of the highest speed reached so
+    far (``peak``), which is at least ``min_ref`` (it was walking): the yield rules' slowdown."""
+    peak = np.maximum.accumulate(np.where(ok, speed, 0.0), axis=1)
+    return ok & (peak >= min_ref) & (speed < ratio * peak), peak
+
+
 def _longest_run(c: np.ndarray) -> np.ndarray:
     """Length of the longest run of True along the last axis."""
     t = c.shape[-1]
@@ -390,8 +397,8 @@ def explain_actions(
     tj_ca = _longest_run(tj_near & (dtheta >= deg(165.0))) * dt
 
     # --- yield: speed drop below a share of the speed reached so far, robot near and in front
-    peak = np.maximum.accumulate(np.where(vok, speed, 0.0), axis=1)
-    slow = vok & joint & (peak >= p.yield_min_ref_speed) & (speed < p.yield_speed_ratio * peak)
+    slow, peak = speed_drop(speed, vok, p.yield_speed_ratio, p.yield_min_ref_speed)
+    slow &= joint
     # who else is near the pedestrian (closer than the robot, ahead, on its path side)?
     side = np.where(y >= 0, 1.0, -1.0)
     blocked, nearest_other, inward = neighbour_evidence(xy, valid, theta, dist, side, n_r, r, p)

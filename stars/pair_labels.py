@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stars.errors import RecordError
-from stars.labels import _held_heading, _longest_run, _velocity, _wrap, check_thresholds
+from stars.labels import _held_heading, _longest_run, _velocity, _wrap, check_thresholds, speed_drop
 from stars.vocab import SAME_GROUP
 
 FOLLOWS = "follows"
@@ -177,8 +177,7 @@ def _yield_evidence(m: _Motion, p: PairLabelParams) -> tuple[np.ndarray, np.ndar
     """``[N, N]`` slow seconds of i with j near and ahead, and whether j crossed i's path then."""
     t = m.vok.shape[1]
     idx = np.arange(t)
-    peak = np.maximum.accumulate(np.where(m.vok, m.speed, 0.0), axis=1)
-    slow = m.vok & (peak >= p.yield_min_ref_speed) & (m.speed < p.yield_speed_ratio * peak)
+    slow, _ = speed_drop(m.speed, m.vok, p.yield_speed_ratio, p.yield_min_ref_speed)
     # i's intended direction: its heading while cruising, held through the slowdown
     cruising = m.moving & ~slow
     th = _held_heading(m.vel, cruising, m.theta)

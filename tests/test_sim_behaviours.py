@@ -206,7 +206,7 @@ def test_focus_weights_balance_the_assigned_modes_of_the_whole_catalogue():
         fw = np.array([f.weight for f in ks])
         f = ks[int(rng.choice(len(ks), p=fw / fw.sum()))]
         spec = f.sample(rng, focus=m, mode_weights=mix)
-        np.add.at(counts, spec.modes[chain_head(spec.leader)][1:], 1)
+        np.add.at(counts, spec.modes[chain_head(spec.context()["leader"])][1:], 1)
         predicted += f.expected_counts(m, mix)
     share = counts / counts.sum()
     # the weights do what the expected counts they were solved from say...
