@@ -14,7 +14,9 @@ Written into the run folder as ``diagnose_<store>.md`` / ``.csv`` / ``.json`` an
    node readout ``[z_r || z_i]``, the pre-message-passing edge embedding ``[e_ri || e_ir]`` of
    the robot pairs, and the edge-aware readout ``[z_r || z_i || e_ri || e_ir]`` (He: states after
    message passing); each for the run and for the same architecture with random weights
-   (``--no-random`` skips those). Macro F1 on the test split at 100% of the labels.
+   (``--no-random`` skips those). Scored on the test split at 100% of the labels: F1 of the
+   positive class for a binary task, macro F1 over the classes the test split holds otherwise
+   (a class missing from it is named in the table's heading).
 """
 
 from __future__ import annotations
@@ -145,7 +147,6 @@ def encode_all(model, loaded, store, batch_size, max_windows):
 
 def probes(loaded, store, batch_size, max_windows, seed, with_random: bool) -> dict:
     """Macro F1 (test split, 100% of the labels) of the three readouts on every node task."""
-    from evaluation.metrics import macro_f1
     from evaluation.probe import ProbeConfig, fit_probes
     from evaluation.readout import edge_node_readout
     from evaluation.tasks import LabelTable, Task, task_items
@@ -171,6 +172,7 @@ def probes(loaded, store, batch_size, max_windows, seed, with_random: bool) -> d
             out[task.name] = {"skipped": "needs labelled items in train, val and test"}
             continue
         iw, inode, y = items.window[keep], items.node[keep], items.y[keep]
+        score, metric = _scorer(task, y[split == "test"])
         res = {}
         for mname, (cat, enc, state) in encoded.items():
             args = (cat["mu"], cat["window"], cat["node"], cat["tau"], robot, iw, inode)
@@ -182,10 +184,29 @@ def probes(loaded, store, batch_size, max_windows, seed, with_random: bool) -> d
                 fit = fit_probes(x[tr], y[tr], np.zeros((1, int(tr.sum())), np.int64), 1, x[va], y[va],
                                  len(task.classes), task.binary, ProbeConfig(class_weight=True))
                 pred = fit.predict(x[te])[0, 0]
-                res[f"{fname} | {mname}"] = float(macro_f1(y[te], pred, len(task.classes)))
+                res[f"{fname} | {mname}"] = float(score(y[te], pred))
         out[task.name] = {"items": {s: int((split == s).sum()) for s in ("train", "val", "test")},
-                          "macro_f1": res}
+                          "metric": metric, "macro_f1": res}
     return out
+
+
+def _scorer(task, y_test: np.ndarray):
+    """The score and its description: positive-class F1 for a binary task, otherwise macro F1 over
+    the classes the test split holds.
+
+    Averaging over every class would count a class absent from the test split as F1 0 for the
+    readouts that ever predict it, which on a few hundred windows (the first windows of a store
+    often lack a rare class) drags every readout far below what `stars evaluate` reports.
+    """
+    from evaluation.metrics import binary_f1, macro_f1
+
+    if task.binary:
+        return binary_f1, f"F1 of {task.classes[1]!r}"
+    present = np.unique(y_test)
+    missing = [task.classes[c] for c in range(len(task.classes)) if c not in set(present.tolist())]
+    text = "macro F1" + (f" over the {len(present)} classes in the test split (none of "
+                         f"{', '.join(map(repr, missing))})" if missing else "")
+    return (lambda yt, yp: macro_f1(yt, yp, len(task.classes), present)), text
 
 
 def _markdown(report: dict) -> str:
@@ -201,7 +222,7 @@ def _markdown(report: dict) -> str:
     lines += ["", "## KL per latent dimension", "", "| dim | KL | Var(mu) | active |", "|---:|---:|---:|---|"]
     for d, (kl, var) in enumerate(zip(lu["kl_per_dim"], lu["mu_variance"], strict=True)):
         lines.append(f"| {d} | {kl:.4f} | {var:.4f} | {'yes' if var > ACTIVE_THRESHOLD else 'no'} |")
-    lines += ["", "## Linear probes (macro F1, test split, 100% of the labels)", ""]
+    lines += ["", "## Linear probes (test split, 100% of the labels)", ""]
     if not report["probes"]:
         lines.append("The store has no node tasks.")
     for task, r in report["probes"].items():
@@ -209,7 +230,8 @@ def _markdown(report: dict) -> str:
             lines.append(f"- `{task}`: skipped ({r['skipped']})")
             continue
         lines += [f"### `{task}` ({r['items']['train']} / {r['items']['val']} / {r['items']['test']} "
-                  "train / val / test items)", "", "| readout | weights | macro F1 |", "|---|---|---:|"]
+                  f"train / val / test items; {r['metric']})", "", "| readout | weights | score |",
+                  "|---|---|---:|"]
         for key, f1 in r["macro_f1"].items():
             readout, weights = key.split(" | ")
             readout = readout.replace("|", "\\|")  # a pipe would end the table cell

@@ -86,3 +86,22 @@ def test_bad_split_is_a_user_error(tiny):
                               seed=0, no_random=True, threads=None)
     with pytest.raises(UserError, match="dev"):
         dg.run(args)
+
+
+def test_probe_score_averages_over_the_classes_the_test_split_holds():
+    """A test split without class 2: a readout that predicts it now and then loses nothing for
+    the absent class (its F1 would be 0 over all classes), as in `stars evaluate`'s
+    `macro_f1_present` and the certificate."""
+    from evaluation.tasks import Task
+
+    task = Task("t", "node", ("a", "b", "c"))
+    y = np.array([0, 0, 1, 1])
+    pred = np.array([0, 2, 1, 1])
+    score, text = dg._scorer(task, y)
+    # by hand: class a P 1 R 0.5 F1 2/3; class b F1 1; mean over the present a, b = 5/6
+    assert score(y, pred) == pytest.approx(5 / 6)
+    assert "'c'" in text
+    binary = Task("b", "node", ("no", "yes"))
+    score, text = dg._scorer(binary, np.array([0, 1, 1]))
+    assert score(np.array([0, 1, 1]), np.array([1, 1, 0])) == pytest.approx(0.5)  # P 1/2, R 1/2
+    assert "'yes'" in text
