@@ -3,8 +3,9 @@
 :func:`as_loaded` accepts a run folder, the ``(model, config, scaler, infos)`` tuple that
 ``stars.train.load_run`` returns today, or an object with those attributes (the ``Run`` it will
 return). :func:`store_batches` builds ``stars.batch`` batches of a store's windows in store order:
-resampled to the run's common window (Ho) and scaled by the run's edge scaler (the store's
-dataset's own where the run keeps one per dataset).
+resampled to the run's common window (Ho), scaled by the run's edge scaler (the store's
+dataset's own where the run keeps one per dataset) and on the run's edge set (``edge_knn``: the
+k-nearest pairs the run was trained on, so ``stars diagnose`` and the edge-state readouts see them).
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ def store_batches(loaded, store_path, split: str | None = None, batch_size: int 
                   max_windows: int = 0) -> Iterator:
     """``stars.batch.Batch`` es of the store's ``split`` windows (all when ``None``), in store
     order, on the model's device; at most ``max_windows`` windows when that is positive."""
-    from stars.batch import WindowDataset, collate
+    from stars.batch import WindowDataset
     from stars.store import Store
 
     loaded = as_loaded(loaded)
@@ -65,10 +66,11 @@ def store_batches(loaded, store_path, split: str | None = None, batch_size: int 
         check_store(loaded, store)
         cfg = loaded.config
         ds = WindowDataset(store, split=split, scaler=scaler_for(loaded.scaler, store.info.name),
-                           num_steps=cfg.num_steps if cfg.variant == "ho" else None)
+                           num_steps=cfg.num_steps if cfg.variant == "ho" else None,
+                           edge_knn=getattr(cfg, "edge_knn", 0))
         n = len(ds) if max_windows <= 0 else min(len(ds), int(max_windows))
         device = next(loaded.model.parameters()).device
         for s in range(0, n, batch_size):
-            yield collate([ds[k] for k in range(s, min(s + batch_size, n))]).to(device)
+            yield ds.collate([ds[k] for k in range(s, min(s + batch_size, n))]).to(device)
     finally:
         store.close()

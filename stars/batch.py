@@ -5,7 +5,11 @@ largest N (and T) in it; padded agents and steps are invalid, so their edge feat
 zero and masked. Edge features are computed from the tracks on loading
 (:func:`stars.graph.edge_features`, in numpy over the padded batch) and scaled by the
 dataset's :class:`stars.graph.EdgeScaler` when one is given. ``pair_index`` lists the directed
-pairs valid at one step at least, so that the edge encoder can pack only those.
+pairs valid at one step at least, so that the edge encoder can pack only those; with
+``edge_knn = k > 0`` (a run's configuration, :meth:`WindowDataset.for_config`) it lists only each
+observer's ``k`` nearest sources plus every robot pair (:func:`stars.model.sparsity.knn_pair_index`,
+chosen here on the raw features, before scaling). ``pair_index`` is the model's edge set: every
+model path reads pairs from it, while ``edge_feats``/``edge_mask`` stay dense over all pairs.
 
 Every reader of windows goes through here: a :class:`WindowDataset` (stores, split,
 resampling, optional cache), an :class:`stars.sampler.EpochSampler` (sequential, shuffled,
@@ -65,7 +69,7 @@ class Batch:
     edge_mask: torch.Tensor
     """``[B, N, N, T] bool`` edge mask ``M``."""
     pair_index: torch.Tensor
-    """``[E, 3] long`` (b, i, j) of directed pairs valid at one step at least, in (b, i, j) order."""
+    """``[E, 3] long`` (b, i, j) of the model's directed pairs, in (b, i, j) order: valid at one step at least (with ``edge_knn``: only the kept ones)."""
     is_robot: torch.Tensor
     """``[B, N] bool`` node is the robot type (false on padding)."""
     node_labels: dict[str, torch.Tensor]
@@ -148,14 +152,18 @@ class WindowDataset(torch.utils.data.Dataset):
         rate: resample every window to this rate (Hz).
         cache: keep every window read (after resampling) in memory, so that a training run
             reads each window from its store once.
+        edge_knn: ``k > 0`` makes :func:`collate` keep each observer's ``k`` nearest sources plus
+            every robot pair in ``pair_index`` (0: every valid pair, the paper's graph).
 
     Positions ``0 .. len - 1`` run over the stores in the order given, each store's windows in
     store order; :meth:`subset` keeps some of them.
     """
 
     def __init__(self, stores, split: str | None = None, scaler: EdgeScaler | None = None,
-                 num_steps: int | None = None, rate: float | None = None, cache: bool = False):
+                 num_steps: int | None = None, rate: float | None = None, cache: bool = False,
+                 edge_knn: int = 0):
         self.stores = _as_stores(stores)
+        self.edge_knn = int(edge_knn)
         self.split = split
         self.scaler = scaler
         self.num_steps = num_steps
@@ -176,9 +184,11 @@ class WindowDataset(torch.utils.data.Dataset):
     def for_config(cls, stores, config, split: str | None = None, scaler: EdgeScaler | None = None,
                    cache: bool = False) -> WindowDataset:
         """The windows as a model of ``config`` (a :class:`stars.config.StarsConfig`) sees them:
-        STARS-Ho resamples every window to ``config.num_steps``, STARS-He keeps each dataset's own."""
+        STARS-Ho resamples every window to ``config.num_steps``, STARS-He keeps each dataset's own;
+        batches carry the configuration's edge set (``config.edge_knn``)."""
         steps = config.num_steps if config.variant == "ho" else None
-        return cls(stores, split=split, scaler=scaler, num_steps=steps, cache=cache)
+        return cls(stores, split=split, scaler=scaler, num_steps=steps, cache=cache,
+                   edge_knn=getattr(config, "edge_knn", 0))
 
     def __len__(self) -> int:
         return int(self._index.size)
@@ -261,7 +271,7 @@ class WindowDataset(torch.utils.data.Dataset):
         return out
 
     def collate(self, windows: Sequence[Window]) -> Batch:
-        return collate(windows, scaler=self.scaler)
+        return collate(windows, scaler=self.scaler, edge_knn=getattr(self, "edge_knn", 0))
 
     def batch(self, positions) -> Batch:
         """The collated :class:`Batch` of the windows at ``positions``."""
@@ -333,11 +343,14 @@ def _as_windows(items, info: DatasetInfo | None) -> list[Window]:
 
 
 def collate(items: Sequence[Window | Scenario], scaler: EdgeScaler | None = None,
-            info: DatasetInfo | None = None, scale: bool = True) -> Batch:
+            info: DatasetInfo | None = None, scale: bool = True, edge_knn: int = 0) -> Batch:
     """Dense padded :class:`Batch` of windows (see the field docs for shapes).
 
     ``scaler`` defaults to the items' own (a :class:`WindowDataset`'s); ``scale=False`` gives
-    raw edge features. Plain :class:`Scenario` items need ``info``.
+    raw edge features. Plain :class:`Scenario` items need ``info``. ``edge_knn = k > 0``:
+    ``pair_index`` keeps each observer's ``k`` nearest sources (closest approach over the
+    window, on the raw features) plus every pair with the robot; ``k >= N - 1`` gives every
+    valid pair, as ``0`` does.
     """
     windows = _as_windows(items, info)
     if scaler is None:
@@ -346,12 +359,17 @@ def collate(items: Sequence[Window | Scenario], scaler: EdgeScaler | None = None
         scaler = None
     p = pad_windows(windows)
     feats, emask = padded_edge_features(windows, p)
+    if edge_knn > 0:  # distances need the raw features: select before scaling
+        from stars.model.sparsity import knn_pair_index
+
+        pair_index = knn_pair_index(feats, emask, p["is_robot"], int(edge_knn))
+    else:
+        pair_index = np.argwhere(emask.any(axis=-1))
     if scaler is not None:
         if hasattr(scaler, "scalers"):  # DatasetScalers: each window by its dataset's scaler
             feats = scaler.transform(feats, emask, [w.info.name for w in windows])
         else:
             feats = scaler.transform(feats, emask)
-    pair_index = np.argwhere(emask.any(axis=-1))
     b, n = p["tau"].shape
 
     infos: dict[int, DatasetInfo] = {}

@@ -52,7 +52,7 @@ class StarsConfig:
     edge_compile: bool = False
     """Edge encoder: ``torch.compile`` the per-bucket Transformer (dynamic shapes; same maths)."""
     edge_knn: int = 0
-    """Keep for each observer its k nearest sources plus every robot pair (0 = the paper's complete graph; see stars.model.sparsity)."""
+    """Edge set: each observer's k nearest sources plus every robot pair, in every batch of the run (0 = the paper's complete graph; stars.model.sparsity)."""
     mp_layers: int = 2
     """Message-passing layers (He: 2 in the paper; Ho: not stated)."""
     mp_heads: int = 4

@@ -63,11 +63,3 @@ def test_a_run_reloads_its_per_dataset_scaler(two_stores, tmp_path):
                    overrides={"edge_scaler_per_dataset": True})
     loaded = load_run(run)
     assert isinstance(loaded.scaler, DatasetScalers) and set(loaded.scaler.scalers) == {"synthetic", "other"}
-
-
-def test_knn_edges_are_refused_until_wired(two_stores, tmp_path, capsys):
-    from stars.cli import main
-
-    assert main(["pretrain", "--data", str(two_stores[0]), "--config", "tiny-he", "--epochs", "1", "--out",
-                 str(tmp_path / "r"), "--set", "edge_knn=4", "--no-progress"]) == 2
-    assert "edge_knn" in capsys.readouterr().err

@@ -9,7 +9,14 @@ edge cost falls from ``N^2`` to about ``N k``. It changes the model (a pedestria
 hears about far ones), so it is measured against the complete graph, never claimed equal.
 
 The distance needs raw (unscaled) features, so the selection happens where batches are built,
-before scaling: ``pair_index = knn_pair_index(raw_feats, edge_mask, is_robot, k)``.
+before scaling: ``stars.batch.collate(..., edge_knn=k)`` sets
+``pair_index = knn_pair_index(raw_feats, edge_mask, is_robot, k)``. A run's configuration
+(``StarsConfig.edge_knn``) carries ``k`` to every reader of its windows through
+``WindowDataset.for_config`` and ``evaluation.runs.store_batches``: training, validation,
+resume, ``stars encode``, ``stars evaluate``, ``stars diagnose`` and ``stars view`` all see the
+same graph. ``edge_feats`` / ``edge_mask`` stay dense over every pair; a dropped pair simply has
+no edge state (encoders, decoder and loss read ``pair_index`` only). ``k >= N - 1`` keeps every
+valid pair: the complete graph, bit for bit.
 """
 
 from __future__ import annotations

@@ -127,9 +127,6 @@ def _pretrain(data_paths, config, out: Path, seed, epochs, progress, overrides, 
             if ctx.is_main:  # never write beside (or over) files stars did not write there
                 OutDir(out, "pretrain").check()
             cfg = as_config(config, overrides)
-            if cfg.edge_knn:
-                raise UserError(f"--set edge_knn={cfg.edge_knn}: the k-nearest edge set is measured by "
-                                "bench/bench_train_speed.py but not yet wired into pretraining; use 0 (complete graph)")
             specs = dataset_specs(stores, cfg)
             scaler = None
         fresh = scaler is None
