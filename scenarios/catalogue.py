@@ -47,7 +47,7 @@ _TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "p
 _WINDOW_KEYS = {"length", "rate"}
 _ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
 _GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name",
-               "leader", "link", "pause", "yield_to_pedestrian"}
+               "leader", "link", "pause", "yield_to_pedestrian", "same_count"}
 LINKS = ("beside", "behind", "queue")
 """How a linked group's pedestrians move with their leaders (``link`` key; docs/simulator.md,
 "Context families"): ``beside`` keeps the offset it starts at from its leader (a group in
@@ -248,6 +248,9 @@ class GroupSpec:
     """``(group, share)``: this share of the group's yielding pedestrians give way to the first
     pedestrian of ``group`` instead of the robot, when that group has one (yield toward a
     person: not_consider toward the robot)."""
+    same_count: str = ""
+    """Context: the name of a group whose drawn count this group takes (``count`` left out):
+    pedestrians present together, e.g. a pair walking either side of the robot."""
 
 
 @dataclass(frozen=True)
@@ -354,6 +357,11 @@ class Family:
             counts = np.floor(raw).astype(int)
             counts[np.argsort(-(raw - counts), kind="stable")[: int(num_pedestrians) - counts.sum()]] += 1
             counts = counts.tolist()
+        else:  # a same_count group has as many pedestrians as its model (after its own draw, so
+            # the stream is the one a plain count would use)
+            for k, g in enumerate(self.groups):
+                if g.same_count:
+                    counts[k] = counts[self.group_index(g.same_count)]
         pos, goal, speed, radius, delay, modes, vias = [r_start], [r_goal], [rng.uniform(*r.speed)], [ROBOT_RADIUS], [0.0], [-1], [r.via]
         group_of = [-1]
         for gi, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
@@ -532,10 +540,15 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     led = g.get("leader", "")
     if not isinstance(led, str):
         _fail(where, f"{key}.leader", f"expected \"first\" or a group's name, got {led!r}")
+    same = g.get("same_count", "")
+    if not isinstance(same, str) or ("same_count" in g and not same):
+        _fail(where, f"{key}.same_count", f"expected a group's name, got {same!r}")
+    if same and "count" in g:
+        _fail(where, f"{key}.count", "give count or same_count, not both")
     for req in ("count", "start", "goal") + (() if led not in ("", "first") else ("modes",)):
-        if req not in g:
+        if req not in g and not (req == "count" and same):
             _fail(where, f"{key}.{req}", "missing")
-    count = _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
+    count = (0, 0) if same else _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
     start = _region(where, f"{key}.start", g["start"], goal=False)
     goal = _region(where, f"{key}.goal", g["goal"], goal=True)
     modes = g.get("modes", {"not_consider": 1.0})
@@ -597,7 +610,8 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
         if not isinstance(yt.get("group"), str):
             _fail(where, f"{key}.yield_to_pedestrian.group", "expected a group's name")
         ytp = (yt["group"], _number(where, f"{key}.yield_to_pedestrian.share", yt.get("share", 1.0), 0.0, 1.0))
-    _check_density(where, key, count[1], start)
+    if not same:  # a same_count group is checked once its count is known (_check_context)
+        _check_density(where, key, count[1], start)
     for part, reg in (("start", start), ("goal", goal)):
         pts = reg.corners(robot_start=r_start, robot_dir=r_dir)
         if len(pts) and not layout.inside(pts).all():
@@ -606,15 +620,17 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
                   f"space (point {np.round(bad, 2).tolist()})")
     return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
                      via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")),
-                     leader=led, link=link, pause=pause, yield_to_pedestrian=ytp)
+                     leader=led, link=link, pause=pause, yield_to_pedestrian=ytp, same_count=same)
 
 
-def _check_context(where: str, groups: tuple[GroupSpec, ...]):
-    """Leaders and yield targets name existing groups, once each; chains of leaders end."""
+def _check_context(where: str, groups: tuple[GroupSpec, ...]) -> tuple[GroupSpec, ...]:
+    """Leaders, yield targets and same_count name existing groups, once each; chains of leaders
+    end. Returns the groups with each same_count group's count range set to its model's."""
     names = [g.name for g in groups]
     for i, g in enumerate(groups):
         for what, ref in (("leader", g.leader), ("yield_to_pedestrian.group",
-                                                 g.yield_to_pedestrian[0] if g.yield_to_pedestrian else "")):
+                                                 g.yield_to_pedestrian[0] if g.yield_to_pedestrian else ""),
+                          ("same_count", g.same_count)):
             if not ref or (what == "leader" and ref == "first"):
                 continue
             if names.count(ref) != 1:
@@ -630,6 +646,16 @@ def _check_context(where: str, groups: tuple[GroupSpec, ...]):
             if k in seen:
                 _fail(where, f"pedestrians[{i}].leader", "leaders form a cycle")
             seen.add(k)
+    out = list(groups)
+    for i, g in enumerate(groups):
+        if g.same_count:
+            model = groups[names.index(g.same_count)]
+            if model.same_count:
+                _fail(where, f"pedestrians[{i}].same_count", f"{g.same_count!r} takes its count from "
+                      "another group itself; name a group with a count")
+            out[i] = replace(g, count=model.count)
+            _check_density(where, f"pedestrians[{i}]", model.count[1], g.start)
+    return tuple(out)
 
 
 def start_area(region: Region) -> float | None:
@@ -721,7 +747,7 @@ def parse_family(data: dict, where: str, default_name: str = "") -> Family:
     if not isinstance(peds, list) or not peds:
         _fail(where, "pedestrians", "expected at least one [[pedestrians]] group")
     groups = tuple(_parse_group(where, i, g, layout, rs, r_dir) for i, g in enumerate(peds))
-    _check_context(where, groups)
+    groups = _check_context(where, groups)
     if sum(g.count[1] for g in groups) < 1:
         _fail(where, "pedestrians", "the groups' counts allow no pedestrian at all")
     desc = data.get("description", "")
