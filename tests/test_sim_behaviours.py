@@ -162,12 +162,13 @@ def test_robot_attributes_layout():
 # pedestrians, per class with at least 5 pedestrians (issue 3's done-when), on 24 canonical
 # windows of seed 0. The measured matrices are in docs/simulator.md.
 # The context families fall short in the classes named here (measured, docs/labels.md "Context
-# labels: agreement"): a person who waits for another person, or walks with a leader who is
-# deflected by the robot, reads as yielding to or avoiding the robot from motion alone. The test
-# holds them to the documented floors, just under the measured values.
+# labels: agreement"): a leader who walks on across the robot's path is deflected by it (and by
+# the people beside it) and reads as avoiding the robot from motion alone, and those who move
+# with it too. The test holds them to the documented floors, just under the measured values;
+# door_queue, whose floor was 0.55 before its confounder was timed like the robot (2026-12-16),
+# now meets 0.9, and group_leader_choice's floor rose from 0.72.
 CONTEXT_FLOORS = {
-    ("crowd_parting", "not_consider"): 0.78, ("door_queue", "not_consider"): 0.55,
-    ("group_leader_choice", "not_consider"): 0.72,
+    ("crowd_parting", "not_consider"): 0.78, ("group_leader_choice", "not_consider"): 0.77,
 }
 
 

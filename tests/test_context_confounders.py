@@ -1,0 +1,108 @@
+"""Confounders timed like the decider (issue 12, item 6): the ``same_count`` key, and the
+property the context families are built on: a pedestrian that gives way to a person moves like
+one that gives way to the robot, relative to the robot too (docs/labels.md, "Context certificate")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenarios.catalogue import load_catalogue, parse_family
+from sim.windows import DEFAULT_RATE as RATE
+from sim.windows import simulate_window, to_scenario
+from stars.errors import UserError
+from stars.vocab import ACTIONS
+
+NC, YI = ACTIONS.index("not_consider"), ACTIONS.index("yield")
+BASE = {
+    "layout": {"name": "open", "size": 14.0},
+    "robot": {"start": {"rect": [-6.0, -5.5, -0.5, 0.5]}, "goal": {"rect": [5.5, 6.0, -0.5, 0.5]}},
+}
+
+
+def fam(*groups):
+    return parse_family({**BASE, "pedestrians": list(groups)}, "t.toml", "t")
+
+
+def group(name, **kw):
+    g = {"name": name, "count": [0, 3], "start": {"rect": [-3.0, 3.0, 1.0, 6.0]},
+         "goal": {"rect": [0.0, 3.0, -5.0, -4.0]}, "modes": {"not_consider": 1.0}}
+    g.update(kw)
+    return {k: v for k, v in g.items() if v is not None}
+
+
+def test_same_count_groups_are_present_together():
+    f = fam(group("a"), group("b", count=None, same_count="a", start={"rect": [-3.0, 3.0, -6.0, -1.0]}),
+            group("c", count=[1, 2], start={"rect": [-6.0, -4.0, -6.0, 6.0]}))
+    assert f.groups[1].count == f.groups[0].count == (0, 3)
+    seen = set()
+    for seed in range(40):
+        g = f.sample(np.random.default_rng(seed)).group
+        na, nb, nc = ((g == k).sum() for k in range(3))
+        assert na == nb and 1 <= nc <= 2
+        seen.add(int(na))
+    assert seen == {0, 1, 2, 3}  # the model's own draw decides, over its whole range
+
+
+def test_same_count_keeps_the_stream_of_a_plain_count():
+    # the pair's count is drawn (and overridden), so what follows samples as with count = the model's
+    a, c = group("a", count=[1, 1]), group("c", count=[1, 2], start={"rect": [-6.0, -4.0, -6.0, 6.0]})
+    plain = fam(a, group("b", count=[1, 1], start={"rect": [-3.0, 3.0, -6.0, -1.0]}), c)
+    paired = fam(a, group("b", count=None, same_count="a", start={"rect": [-3.0, 3.0, -6.0, -1.0]}), c)
+    for seed in range(5):
+        s0, s1 = plain.sample(np.random.default_rng(seed)), paired.sample(np.random.default_rng(seed))
+        assert np.array_equal(s0.pos, s1.pos) and np.array_equal(s0.group, s1.group)
+
+
+@pytest.mark.parametrize("groups, key, words", [
+    ((group("a"), group("b", same_count="a")), "pedestrians[1].count", "not both"),
+    ((group("a"), group("b", count=None, same_count="x")), "pedestrians[1].same_count", "one other group"),
+    ((group("a"), group("b", count=None, same_count="b")), "pedestrians[1].same_count", "cannot name itself"),
+    ((group("a"), group("b", count=None, same_count=3)), "pedestrians[1].same_count", "a group's name"),
+    ((group("a"), group("b", count=None, same_count="a"), group("c", count=None, same_count="b")),
+     "pedestrians[2].same_count", "takes its count from another group"),
+    ((group("a", count=[0, 9]), group("b", count=None, same_count="a", start={"rect": [0.0, 1.0, 0.0, 1.0]})),
+     "pedestrians[1].count", "per m^2"),
+])
+def test_bad_same_count_names_the_key(groups, key, words):
+    with pytest.raises(UserError) as e:
+        fam(*groups)
+    assert f"t.toml: {key}:" in str(e.value) and words in str(e.value)
+
+
+# ----------------------------------------------------------------------------- timed like the decider
+
+CAT = load_catalogue()
+DECIDERS = {"group_gives_way": "leader", "group_leader_choice": "north leader", "door_queue": "head"}
+
+
+def _stops(family: str, windows: int):
+    """Per decider that waited: (cause, first and last slow step, its closest distance to the
+    robot, the robot's mean heading in degrees)."""
+    f = CAT[family]
+    out = []
+    for i in range(windows):
+        ro = simulate_window(f, np.random.default_rng(np.random.SeedSequence([5, i])))
+        sc = to_scenario(ro, f"{family}/{i}", {})
+        a = next(k for k in range(1, len(ro.spec.group)) if f.groups[ro.spec.group[k]].name == DECIDERS[family])
+        if ro.spec.modes[a] != YI:
+            continue
+        xy = sc.tracks[:, :, :2]
+        slow = np.flatnonzero(np.hypot(*np.diff(xy[a], axis=0).T) * RATE < 0.3)
+        d = np.hypot(*(xy[a] - xy[0]).T).min()
+        out.append((int(sc.node_labels["cause"][a]), slow[0], slow[-1], d, np.degrees(sc.tracks[0, :, 2]).mean()))
+    return np.array(out, float)
+
+
+@pytest.mark.parametrize("family", sorted(DECIDERS))
+def test_waiting_for_a_person_looks_like_waiting_for_the_robot(family):
+    """The decider waits from the same step to the same step, as close to the robot, and the
+    robot drives the same way, whether the decider waits for the robot (yield) or for the person
+    beside it (not_consider): the difference lies in the others only."""
+    s = _stops(family, 24)
+    y, p = s[s[:, 0] == YI], s[s[:, 0] == NC]
+    assert len(y) >= 4 and len(p) >= 4, (len(y), len(p))
+    assert abs(y[:, 1].mean() - p[:, 1].mean()) / RATE <= 0.3  # starts (s)
+    assert abs(y[:, 2].mean() - p[:, 2].mean()) / RATE <= 0.4  # ends (s)
+    assert abs(y[:, 3].mean() - p[:, 3].mean()) <= 0.25  # closest approach (m)
+    assert abs(y[:, 4].mean() - p[:, 4].mean()) <= 1.0  # the robot's heading (deg)
