@@ -108,6 +108,8 @@ class CrowdBehaviour:
         self.pause = np.array([st.get("pause", 0.0) for st in self.style], float)
         self.pause_at = np.array([st.get("pause_at", 0.0) for st in self.style], float)
         self._weaving, self._pausing = self.weave > 0, self.pause > 0
+        self._any_weave, self._any_pause = bool(self._weaving.any()), bool(self._pausing.any())
+        self._all_on = False
         self.triggered = np.zeros((b, n), bool)  # avoid: the robot entered the trigger region
         self.acted = np.zeros((b, n))  # seconds the mode-specific controller was in charge
         self.side = np.zeros((b, n))  # avoid / overtake side (+1 left of the robot's heading)
@@ -194,6 +196,7 @@ class CrowdBehaviour:
         """
         if geom is None:
             geom = self.geometry(pos)
+        self._all_on = bool(active.all())
         return self._walker(pos, vel, target, active, ignore_robot, robot_gain, final, geom)[0]
 
     def _walker(self, pos, vel, target, active, ignore_robot, robot_gain, final, geom):
@@ -204,7 +207,7 @@ class CrowdBehaviour:
         dist = _norm(tg)
         e = tg / np.maximum(dist, 1e-9)[..., None]
         slow = np.minimum(1.0, dist / p.arrive)
-        if final is not None:
+        if final is not None and final is not self._ones:
             slow = np.where(final, slow, 1.0)
         v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
@@ -222,11 +225,21 @@ class CrowdBehaviour:
         f_wall = None
         if geom.wn is not None:
             wn = geom.wn
-            wm = p.wall_strength * np.exp(-np.maximum(wn - self._r_row, 0.0) / p.wall_range) * (wn < 1.5)
+            wm = wn - self._r_row  # in place below: wall_strength * exp(-max(., 0) / range)
+            np.maximum(wm, 0.0, out=wm)
+            np.negative(wm, out=wm)
+            wm /= p.wall_range
+            np.exp(wm, out=wm)
+            wm *= p.wall_strength
+            wm *= wn < 1.5
             inv = np.maximum(wn, 1e-9)
             f_wall = np.empty((self.b, self.n, 2))
-            f_wall[..., 0] = (wm * geom.wx / inv).sum(1)  # wall rows in order
-            f_wall[..., 1] = (wm * geom.wy / inv).sum(1)
+            fx = wm * geom.wx
+            fx /= inv
+            f_wall[..., 0] = np.add.reduce(fx, 1)  # wall rows in order
+            np.multiply(wm, geom.wy, out=fx)
+            fx /= inv
+            f_wall[..., 1] = np.add.reduce(fx, 1)
             f += f_wall
         return v0 + f, v0, f_wall, (e, dist, slow)
 
@@ -234,8 +247,9 @@ class CrowdBehaviour:
         """Agent repulsion over all pairs, laid out ``[b, j, i]`` (neighbour rows, agent columns)."""
         p = self.p
         nd = pairs.nd
-        mask = (nd < p.agent_cutoff) & pair_ok_t
-        if not active.all():
+        mask = nd < p.agent_cutoff
+        mask &= pair_ok_t
+        if not self._all_on:
             mask &= active[:, :, None] & active[:, None, :]
         inv = np.maximum(nd, 1e-9)
         n0, n1 = pairs.ox / inv, pairs.oy / inv
@@ -298,6 +312,7 @@ class CrowdBehaviour:
         commands and state are untouched by it either way).
         """
         p = self.p
+        self._all_on = bool(active.all())  # most steps: every agent is in the scene
         rp, rv = pos[:, 0], vel[:, 0]
         r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
@@ -361,14 +376,17 @@ class CrowdBehaviour:
         self.jerk[:, 1:] = p.jerk_memory * self.jerk[:, 1:] + self._ped_jerk * noise[:, 1:]
         v[:, 1:] += self.jerk[:, 1:]
         v = _clip_norm(v, self.max_speed)
-        return np.where(active[..., None], v, 0.0)
+        return v if self._all_on else np.where(active[..., None], v, 0.0)
 
     def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
         """avoid: step out of the robot's look-ahead corridor."""
         p = self.p
         sel = self._mode[AVOID] & active
+        near = dist < p.avoid_trigger
+        if not (sel & (near | self.triggered)).any():
+            return v  # no one can trigger now, no one has: nothing below would change
         in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
-        trig = sel & in_path & (dist < p.avoid_trigger) & (self.t >= p.reaction_time)
+        trig = sel & in_path & near & (self.t >= p.reaction_time)
         new = trig & (self.side == 0)
         any_new = bool(new.any())
         if any_new:
@@ -516,7 +534,7 @@ class CrowdBehaviour:
         """
         p = self.p
         e = goal[0][:, 0]
-        if self._weaving.any():
+        if self._any_weave:
             # detour: from weave_at on, the planned heading swings +-weave around the goal
             # bearing (from 0, so it turns smoothly); the local planner below (avoidance,
             # heading limit) works around that planned heading
@@ -538,7 +556,10 @@ class CrowdBehaviour:
         n_ij = d / np.maximum(nd, 1e-9)[..., None]
         cos_phi = -_bmv(n_ij, e)
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
-        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[:, 1:] * (nd < 4.0)
+        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w
+        if not self._all_on:
+            mag = mag * active[:, 1:]
+        mag *= nd < 4.0
         v = v + (mag[..., None] * n_ij).sum(1)
         left = e[:, ::-1] * _LEFT
         right = -left
@@ -564,7 +585,7 @@ class CrowdBehaviour:
         start = ~stopped & (uniform[:, 0] < self.hesitation * self.dt)
         if start.any():
             self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
-        if self._pausing.any():  # the planned stop: stand still, then move on
+        if self._any_pause:  # the planned stop: stand still, then move on
             paused = self._pausing & (self.t >= self.pause_at - 1e-9) & (self.t < self.pause_at + self.pause - 1e-9)
             v = np.where(paused[:, None], 0.0, v)
         return v

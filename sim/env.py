@@ -182,6 +182,10 @@ class CrowdEnv(ParallelEnv):
         obs_const = np.zeros((n, self.obs_dim))
         obs_const[:, 4] = np.asarray(spec.speed)
         obs_const[:, 5] = self.radius
+        kk = min(self.k, n - 1)
+        obs_const[:, 11:6 + 6 * kk:6] = 1.0  # a neighbour slot's "present" (cleared when empty)
+        mm = min(self.m, self.world.walls.shape[1])
+        obs_const[:, 6 + 6 * self.k + 2:6 + 6 * self.k + 3 * mm:3] = 1.0  # a wall slot's
         self._obs_const = obs_const
         self.agents = list(self.possible_agents)
         self._log_render()
@@ -257,58 +261,58 @@ class CrowdEnv(ParallelEnv):
 
     def observe_all(self) -> np.ndarray:
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
-        n, k, m = len(self.possible_agents), self.k, self.m
-        pos, vel, active = self.pos, self.vel, self.active
-        geom = self.world.geometry()
+        n, k = len(self.possible_agents), self.k
+        world = self.world
+        pos, vel, active = world.pos[0], world.vel[0], world.active[0]
+        geom = world.geometry()
         pairs = geom.pairs
         kk = min(k, n - 1)
-        mm = min(m, 0 if geom.wn is None else geom.wn.shape[1])
+        mm = min(self.m, 0 if geom.wn is None else geom.wn.shape[1])
         # every vector an agent sees, in the world frame: goal, own velocity, neighbours'
         # offsets and relative velocities, closest wall points; then one rotation into its frame
         vec = np.empty((n, 2 + 2 * kk + mm, 2))
-        vec[:, 0] = self.world.target[0] - pos
+        np.subtract(world.target[0], pos, out=vec[:, 0])
         vec[:, 1] = vel
         if kk > 0:
             if pairs.dense:
                 nd = pairs.nd[0]
-                ok = (nd < OBS_RANGE) & self._not_self
-                if not active.all():
+                ok = nd < OBS_RANGE
+                ok &= self._not_self
+                if not world._all_active:
                     ok &= active[None, :]
                 idx = np.argsort(np.where(ok, nd, np.inf), axis=1, kind="stable")[:, :kk]
                 present = ok[self._rows[:, None], idx]
             else:
                 idx, present = k_nearest(pos, active, kk, OBS_RANGE)
-            vec[:, 2:2 + kk] = pos[idx] - pos[:, None, :]
-            vec[:, 2 + kk:2 + 2 * kk] = vel[idx] - vel[:, None, :]
+            np.subtract(pos[idx], pos[:, None, :], out=vec[:, 2:2 + kk])
+            np.subtract(vel[idx], vel[:, None, :], out=vec[:, 2 + kk:2 + 2 * kk])
         if mm > 0:
             wn = geom.wn[0]
             widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
             cols = self._rows[None, :]
             near = (wn[widx, cols] < OBS_RANGE).T
-            vec[:, 2 + 2 * kk:, 0] = -geom.wx[0][widx, cols].T  # closest point minus agent
-            vec[:, 2 + 2 * kk:, 1] = -geom.wy[0][widx, cols].T
-        c, s = np.cos(self.heading), np.sin(self.heading)
+            np.negative(geom.wx[0][widx, cols].T, out=vec[:, 2 + 2 * kk:, 0])  # closest point minus agent
+            np.negative(geom.wy[0][widx, cols].T, out=vec[:, 2 + 2 * kk:, 1])
+        heading = world.heading[0]
         rot_t = np.empty((n, 2, 2))  # transposed rotation by -heading: v_body = v @ rot_t
-        rot_t[:, 0, 0] = rot_t[:, 1, 1] = c
-        rot_t[:, 0, 1], rot_t[:, 1, 0] = -s, s
+        c, s = np.cos(heading, out=rot_t[:, 0, 0]), np.sin(heading, out=rot_t[:, 1, 0])
+        rot_t[:, 1, 1] = c
+        np.negative(s, out=rot_t[:, 0, 1])
         body = vec @ rot_t
+        # written in place into a copy of the constant part (speed, radius, slot flags)
         out = self._obs_const.copy()
         out[:, 0:4] = body[:, :2].reshape(n, 4)
         if kk > 0:
-            block = np.empty((n, kk, 6))
+            block = out[:, 6:6 + 6 * kk].reshape(n, kk, 6)  # a view
             block[..., 0:2] = body[:, 2:2 + kk]
             block[..., 2:4] = body[:, 2 + kk:2 + 2 * kk]
             block[..., 4] = idx == 0
-            block[..., 5] = 1.0
             block *= present[..., None]
-            out[:, 6:6 + 6 * kk] = block.reshape(n, -1)
         if mm > 0:
-            wb = np.empty((n, mm, 3))
-            wb[..., 0:2] = body[:, 2 + 2 * kk:]
-            wb[..., 2] = 1.0
-            wb *= near[..., None]
             off = 6 + 6 * k
-            out[:, off:off + 3 * mm] = wb.reshape(n, -1)
+            wb = out[:, off:off + 3 * mm].reshape(n, mm, 3)
+            wb[..., 0:2] = body[:, 2 + 2 * kk:]
+            wb *= near[..., None]
         np.minimum(np.maximum(out, self._obs_lo, out=out), self._obs_hi, out=out)
         return out.astype(np.float32)
 

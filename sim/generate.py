@@ -60,8 +60,8 @@ DEFAULT_COUNT = 1000
 BATCH_WINDOWS = 256
 MIN_BATCH_WINDOWS = 128
 """Windows handed out together; those of one shape among them are simulated in lockstep
-(with several workers, batches of down to ``MIN_BATCH_WINDOWS`` keep the parent writing while
-they compute)."""
+(with several workers, a run's windows split evenly among them, in batches of down to
+``MIN_BATCH_WINDOWS``)."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
 MAX_EPISODE = 3600.0
@@ -565,12 +565,14 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
         if summary.windows == 0:
             raise _no_window(summary)
 
-    # windows go out in batches (those of one shape are simulated in lockstep); with several
-    # workers, a few batches each, so that the parent writes while they compute
+    # windows go out in batches (those of one shape are simulated in lockstep, so a batch
+    # pays less per window the larger it is); several workers share the windows out in
+    # batches as large as that allows (a smaller batch costs more CPU than the parent's
+    # writing, which overlaps the workers' later batches, saves)
     if workers == 1:
         size = BATCH_WINDOWS
     else:
-        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-target // (2 * workers))))
+        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-target // workers)))
     chunks = episode_chunks(a, stop, size, per_episode)
     pool = None
     try:
@@ -579,6 +581,8 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
 
             worker._families = fams  # loaded already: forked workers inherit them
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            if ctx.get_start_method() == "fork":
+                _preload(worker)
             pool = ctx.Pool(workers, initializer=_worker_init, initargs=(os.getpid(), worker))
             results = _in_order(pool, chunks, ahead=2 * workers + 1)
         else:
@@ -616,6 +620,21 @@ def _in_order(pool, chunks, ahead: int):
             yield pending.popleft().get()
     while pending:
         yield pending.popleft().get()
+
+
+def _preload(worker: _Worker):
+    """What every worker would otherwise import and build on its first batch (the physics and
+    k-d tree libraries: about 0.5 CPU-s each; the focus weights, the robot styles), done
+    once in the parent so that forked workers inherit it."""
+    import pymunk  # noqa: F401
+    import scipy.spatial  # noqa: F401
+
+    import sim.world  # noqa: F401
+
+    if worker.cfg.label_mix is not None:
+        worker.focus_weights()
+    if worker.cfg.robot_style != "family":
+        worker.robot_styles()
 
 
 _PROCESS_WORKER: _Worker | None = None

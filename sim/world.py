@@ -107,6 +107,7 @@ class World:
         self.walls = np.stack([np.asarray(s.walls, float).reshape(-1, 4) for s in specs])
         b, n = self.radius.shape
         self.b, self.n = b, n
+        self._r0, self._r1 = self.radius[:, :1], self.radius[:, 1:]
         self._dv_max = self.max_accel * PHYSICS_DT
         self._noise = [np.random.default_rng(np.random.SeedSequence([s.noise_seed, 1])) for s in specs]
         self.behaviour = CrowdBehaviour(specs, self.dt, self.params)
@@ -186,6 +187,7 @@ class World:
             self._put.append(put)
             self._get.append(get)
         self._direct = self._direct_handles()
+        self._views = [None] * self.b
         self._stepped = False
 
     def _direct_handles(self):
@@ -210,39 +212,55 @@ class World:
         """The substeps of one control period toward the desired velocities ``[B, N, 2]``."""
         n, out, vb = self.n, self._out, self._vel_buf
         dv_max = self._dv_max
-        put, get = pymunk.batch.set_space_bodies, pymunk.batch.get_space_bodies
-        sf, gf = self._set_fields, self._get_fields
+        vb_agents = vb[:, :n]
         for _ in range(self.substeps):
             dv = v_des - self.vel
             dvn = _norm(dv)
-            dv *= np.minimum(1.0, dv_max / np.maximum(dvn, 1e-12))[..., None]
-            vb[:, :n] = self.vel + dv
+            np.maximum(dvn, 1e-12, out=dvn)
+            np.divide(dv_max, dvn, out=dvn)
+            dv *= np.minimum(dvn, 1.0, out=dvn)[..., None]
+            np.add(self.vel, dv, out=vb_agents)
             if self._direct is not None and self._stepped:
-                ffi, each, step, f_put, f_get = DIRECT
-                for k, (cs, d_put, a_put, d_get, a_get) in enumerate(self._direct):
-                    num = a_put.num  # what set_space_bodies does: read the buffer from its start
-                    a_put.num = 0
-                    each(cs, f_put, d_put)
-                    a_put.num = num
-                    step(cs, PHYSICS_DT)
-                    a_get.num = 0  # Buffer.clear()
-                    each(cs, f_get, d_get)
-                    out[k] = np.frombuffer(ffi.buffer(a_get.arr, 32 * n), np.float64).reshape(n, 4)
+                self._step_direct(out)
             else:
-                for k, space in enumerate(self.spaces):
-                    put(space, sf, self._put[k])
-                    space.step(PHYSICS_DT)
-                    buf = self._get[k]
-                    buf.clear()
-                    get(space, gf, buf)
-                    out[k] = np.frombuffer(buf.float_buf(), np.float64)[: 4 * n].reshape(n, 4)
-                self._stepped = True  # pymunk's first-step checks ran through its own step()
+                self._step_public(out)
             if self._all_active:
                 self.pos = out[..., :2].copy()
                 self.vel = out[..., 2:].copy()
             else:
                 self.pos = np.where(self.active[..., None], out[..., :2], self.pos)
                 self.vel = np.where(self.active[..., None], out[..., 2:], 0.0)
+
+    def _step_direct(self, out: np.ndarray):
+        """One physics step of every space through pymunk's C functions (what
+        ``pymunk.batch.set_space_bodies``, ``Space.step`` and ``get_space_bodies`` call)."""
+        n = self.n
+        ffi, each, step, f_put, f_get = DIRECT
+        views = self._views
+        for k, (cs, d_put, a_put, d_get, a_get) in enumerate(self._direct):
+            num = a_put.num  # what set_space_bodies does: read the buffer from its start
+            a_put.num = 0
+            each(cs, f_put, d_put)
+            a_put.num = num
+            step(cs, PHYSICS_DT)
+            a_get.num = 0  # Buffer.clear()
+            each(cs, f_get, d_get)
+            if views[k] is None or views[k][0] != a_get.arr:
+                # a numpy view of the read-back buffer, made again only if pymunk moved it
+                views[k] = (a_get.arr, np.frombuffer(ffi.buffer(a_get.arr, 32 * n), np.float64).reshape(n, 4))
+            out[k] = views[k][1]
+
+    def _step_public(self, out: np.ndarray):
+        n = self.n
+        put, get = pymunk.batch.set_space_bodies, pymunk.batch.get_space_bodies
+        for k, space in enumerate(self.spaces):
+            put(space, self._set_fields, self._put[k])
+            space.step(PHYSICS_DT)
+            buf = self._get[k]
+            buf.clear()
+            get(space, self._get_fields, buf)
+            out[k] = np.frombuffer(buf.float_buf(), np.float64)[: 4 * n].reshape(n, 4)
+        self._stepped = True  # pymunk's first-step checks ran through its own step()
 
     # -- steps -----------------------------------------------------------------------------
     def geometry(self) -> StateGeometry:
@@ -262,7 +280,7 @@ class World:
             uniform[k] = rng.random(self.n)
         self.behaviour.t = self.t
         return self.behaviour.act(self.pos, self.vel, self.heading, self.target, self.active,
-                                  noise, uniform, self._final, self.geometry())
+                                  noise, uniform, self._final_arg, self.geometry())
 
     def advance(self, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control period with desired velocities ``[B, N, 2]``; returns the robots'
@@ -316,11 +334,13 @@ class World:
         changed = False
         for _ in range(last):  # at most V - 1 advances per step; V is tiny
             wp = self.target
+            near = _norm(wp - self.pos) < self.params.waypoint_reach
+            if not near.any():  # most steps: no one is at a via point
+                break
             nxt = self.waypoints[self._bi, self._ni, np.minimum(self.wp_index + 1, last)]
             # a via point counts as passed once the agent is near it and past it along the next
             # leg (so an agent pushed back through a door aims at the door again, not the wall)
             past = ((self.pos - wp) * (nxt - wp)).sum(-1) > 0
-            near = _norm(wp - self.pos) < self.params.waypoint_reach
             reach = near & past & (self.wp_index < last)
             if not reach.any():
                 break
@@ -329,6 +349,8 @@ class World:
             changed = True
         if changed or self.steps == 0:
             self._final = self.wp_index == last
+            # every agent on its last leg: the behaviours need no per-agent choice
+            self._final_arg = None if self._final.all() else self._final
 
     def _path_left(self) -> np.ndarray:
         j = self.wp_index[:, 0]
@@ -343,15 +365,18 @@ class World:
         left = self._path_left()
         progress = self.path_left - left
         self.path_left = left
-        r = self.radius
+        r0, r1 = self._r0, self._r1
         nd = pairs.nd[:, 0, 1:] if pairs.dense else _norm(self.pos[:, 1:] - self.pos[:, :1])
-        gap = nd - r[:, 1:] - r[:, :1]
+        gap = nd - r1
+        gap -= r0
         if not self._all_active:
             gap = np.where(self.active[:, 1:], gap, np.inf)
-        contact = (gap < CONTACT_GAP).any(-1)
+        contact = np.logical_or.reduce(gap < CONTACT_GAP, -1)
         if geom.wn is not None:
-            contact |= (geom.wn[:, :, 0] - r[:, :1]).min(-1) < CONTACT_GAP
-        intrusion = np.minimum(np.maximum(1.0 - gap / PERSONAL_SPACE, 0.0), 1.0).sum(-1)
+            contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < CONTACT_GAP
+        intrusion = gap / PERSONAL_SPACE
+        np.subtract(1.0, intrusion, out=intrusion)
+        intrusion = np.add.reduce(np.clip(intrusion, 0.0, 1.0, out=intrusion), -1)
         reached = ~self.goal_reached & (left < 0.3)
         self.goal_reached |= reached
         return progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached, contact
