@@ -19,11 +19,15 @@
    (this process and its workers) with 1 and 2 workers, on the crowded stand-in mix
    (crowd_navigation, robot_crowding, perpendicular_traffic, parallel_traffic) with the balanced
    and the natural label mix, on crowd_navigation alone and on the default (whole catalogue,
-   balanced), and the 2-worker speed-up in wall time (which needs two idle CPUs).
+   balanced), and the 2-worker speed-up in wall time (which needs two idle CPUs) beside the
+   speed-up the runs' CPU seconds allow: one worker's CPU time over the parent's plus half the
+   two workers' (what two idle CPUs would give with the windows split evenly, counting none of
+   the parent's writing as overlapped with the workers).
 
 Times are CPU seconds of the engine's process (every engine here is single-threaded), so other
 load on a shared machine disturbs them less than wall time; each engine runs ``--repeat``
-times, interleaved, and the best run counts.
+times, interleaved, and the best run counts. Each table prints the load average before and
+after it (``load`` in the JSON).
 
     OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python bench/bench_sim.py [--quick] [--json out.json]
 """
@@ -245,13 +249,13 @@ def main(argv=None) -> int:
         print("PySocialForce is not installed (pip install 'stars-socialnav[bench]'); its columns are '-'")
 
     parts = set(a.only.split(","))
-    # 1. env step against PySocialForce and the floor
-    if "env" in parts:
-        _env_table(a, out)
-    if "scaling" in parts:
-        _scaling_table(a, out)
-    if "generate" in parts:
-        _generate_table(a, out)
+    out["load"] = {}
+    for name, table in (("env", _env_table), ("scaling", _scaling_table), ("generate", _generate_table)):
+        if name in parts:
+            before = os.getloadavg()[0]
+            table(a, out)
+            out["load"][name] = [before, os.getloadavg()[0]]
+            print(f"\n(load average {before:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} CPUs)")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
@@ -306,22 +310,30 @@ def _scaling_table(a, out):
 
 
 def _generate_table(a, out):
-    print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
+    print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included, best of "
+          f"{max(1, a.repeat - 1)})\n")
     print("| scenarios | label mix | median agents | workers | wall s | CPU s (parent + workers) | windows/s "
-          "| windows per CPU-second | speed-up |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+          "| windows per CPU-second | speed-up (wall) | speed-up (CPU-bound) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     gen = {}
+    reps = max(1, a.repeat - 1)
     for name, sc, mix in (("crowded", CROWDED, "balanced"), ("crowded_natural", CROWDED, "natural"),
                           ("crowd_navigation", "crowd_navigation", "natural"), ("default", None, "balanced")):
-        one = bench_generate(sc, a.windows, 1, mix)
-        two = bench_generate(sc, a.windows, 2, mix)
-        two["speedup"] = one["seconds"] / two["seconds"]
+        runs1, runs2 = [], []
+        for _ in range(reps):  # interleaved; the run with the least CPU time counts
+            runs1.append(bench_generate(sc, a.windows, 1, mix))
+            runs2.append(bench_generate(sc, a.windows, 2, mix))
+        one = min(runs1, key=lambda g: g["cpu_seconds"])
+        two = min(runs2, key=lambda g: g["cpu_seconds"])
+        two["speedup"] = min(g["seconds"] for g in runs1) / min(g["seconds"] for g in runs2)
+        two["cpu_speedup"] = one["cpu_seconds"] / (two["cpu_parent_seconds"] + two["cpu_worker_seconds"] / 2)
         gen[name] = {"1": one, "2": two}
         label = "the default mix" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
         for g in (one, two):
             print(f"| {label} | {mix} | {g['median_agents']:g} | {g['workers']} | {g['seconds']:.1f} | "
                   f"{g['cpu_parent_seconds']:.1f} + {g['cpu_worker_seconds']:.1f} | {g['windows_per_s']:.1f} | "
-                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
+                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} "
+                  f"| {_fmt(g.get('cpu_speedup'), '.2f')} |")
     print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers "
           f"(wall time; needs 2 idle CPUs: load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     out["generate"] = dict(gen["default"]["1"], **gen)  # windows_per_s: the default mix, one worker

@@ -147,6 +147,8 @@ class CrowdBehaviour:
         self._tan_turn = np.tan(p.robot_max_turn)
         self._jerk_gain = np.sqrt(1 - p.jerk_memory**2)
         self._ped_jerk = self._jerk_gain * p.ped_noise
+        self._robot_jerk = (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None]
+        self._hesitate_p = self.hesitation * self.dt  # a hesitation's start chance per step
         r0 = self.radius[:, :1]
         self._follow_gap = p.follow_gap + self.radius + r0
         self._over_ahead = p.overtake_ahead + self.radius + r0
@@ -574,15 +576,14 @@ class CrowdBehaviour:
         lim = self._tan_turn * ahead_fwd
         side = np.minimum(np.maximum(side, -lim), lim)
         v = ahead_fwd[:, None] * e + side[:, None] * left
-        self.jerk[:, 0] = (p.jerk_memory * self.jerk[:, 0]
-                           + (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None] * noise[:, 0])
+        self.jerk[:, 0] = p.jerk_memory * self.jerk[:, 0] + self._robot_jerk * noise[:, 0]
         v = v + self.jerk[:, 0]
         # hesitation: a short stop now and then
         stopped = self.hesitate_left > 0
         if stopped.any():
             self.hesitate_left = np.where(stopped, self.hesitate_left - self.dt, self.hesitate_left)
             v = np.where(stopped[:, None], v * 0.0, v)
-        start = ~stopped & (uniform[:, 0] < self.hesitation * self.dt)
+        start = ~stopped & (uniform[:, 0] < self._hesitate_p)
         if start.any():
             self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
         if self._any_pause:  # the planned stop: stand still, then move on

@@ -58,10 +58,9 @@ __all__ = [  # the window helpers live in sim.windows; importable from here as b
 
 DEFAULT_COUNT = 1000
 BATCH_WINDOWS = 256
-MIN_BATCH_WINDOWS = 128
 """Windows handed out together; those of one shape among them are simulated in lockstep
-(with several workers, a run's windows split evenly among them, in batches of down to
-``MIN_BATCH_WINDOWS``)."""
+(with several workers, a run of fewer than ``workers x BATCH_WINDOWS`` windows is split evenly
+among them, one batch each)."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
 MAX_EPISODE = 3600.0
@@ -566,13 +565,10 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
             raise _no_window(summary)
 
     # windows go out in batches (those of one shape are simulated in lockstep, so a batch
-    # pays less per window the larger it is); several workers share the windows out in
-    # batches as large as that allows (a smaller batch costs more CPU than the parent's
-    # writing, which overlaps the workers' later batches, saves)
-    if workers == 1:
-        size = BATCH_WINDOWS
-    else:
-        size = min(BATCH_WINDOWS, max(MIN_BATCH_WINDOWS, -(-target // workers)))
+    # pays less per window the larger it is); several workers share the windows out evenly,
+    # in batches as large as that allows (smaller batches, to keep the parent writing while
+    # they compute, cost the workers more CPU than the parent's writing takes)
+    size = BATCH_WINDOWS if workers == 1 else min(BATCH_WINDOWS, -(-target // workers))
     chunks = episode_chunks(a, stop, size, per_episode)
     pool = None
     try:

@@ -207,3 +207,34 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork start method")
+def test_forked_workers_inherit_the_physics_imports(tmp_path):
+    """Every forked worker finds pymunk and scipy.spatial imported on its first batch (the
+    parent imports them before forking; each worker importing them cost 0.5 CPU-s) and splits
+    a small run evenly (one batch each); the bytes equal a one-worker run's."""
+    import os
+    import subprocess
+
+    seen = tmp_path / "seen.txt"
+    code = (
+        "import os, sys\n"
+        "import sim.generate as g\n"
+        "assert 'pymunk' not in sys.modules and 'scipy.spatial' not in sys.modules\n"
+        "g.usable_cpus = lambda: 2\n"
+        "run = g._run_batch\n"
+        "def spy(indices):\n"
+        f"    with open({str(seen)!r}, 'a') as f:\n"
+        "        f.write(f\"{os.getpid()} {len(indices)} {'pymunk' in sys.modules and 'scipy.spatial' in sys.modules}\\n\")\n"
+        "    return run(indices)\n"
+        "g._run_batch = spy\n"
+        f"g.generate_store(g.GenerateConfig(out={str(tmp_path / 'two.h5')!r}, scenarios={FAMS!r}, count=12, "
+        "seed=3, workers=2, progress=False))\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")]))
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
+    rows = [line.split() for line in seen.read_text().splitlines()]
+    assert sorted(int(r[1]) for r in rows) == [6, 6]  # 12 windows, one batch per worker
+    assert len({r[0] for r in rows}) == 2 and all(r[2] == "True" for r in rows)
+    one = generate(tmp_path / "one.h5", scenarios=FAMS, count=12, seed=3)
+    assert same(one, tmp_path / "two.h5")
