@@ -278,8 +278,17 @@ class CrowdBehaviour:
         n = self.n
         act, hd, rad = active[0], heading[0], self.radius[0]
         i, j = pairs.i, pairs.j
-        keep = (pairs.nd < p.agent_cutoff) & act[i] & act[j] & ~((j == 0) & ignore_robot[0][i])
-        i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
+        keep = pairs.nd < p.agent_cutoff
+        if not self._all_on:
+            keep &= act[i]
+            keep &= act[j]
+        to_robot = np.flatnonzero(j == 0)  # at most one pair per agent: the robot's few rows
+        keep[to_robot] &= ~ignore_robot[0][i[to_robot]]
+        if not keep.all():
+            i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
+            to_robot = np.flatnonzero(j == 0)
+        else:
+            d, nd = pairs.d, pairs.nd
         inv = np.maximum(nd, 1e-9)
         n0, n1 = d[:, 0] / inv, d[:, 1] / inv
         gap = nd - rad[i] - rad[j]
@@ -288,8 +297,8 @@ class CrowdBehaviour:
         cos_phi = -(n0 * hi[:, 0] + n1 * hi[:, 1])
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         if robot_gain is not None:
-            mag = np.where(j == 0, mag * robot_gain[0][i], mag)
-        mag = mag * w
+            mag[to_robot] *= robot_gain[0][i[to_robot]]
+        mag *= w
         f = np.empty((1, n, 2))
         f[0, :, 0] = np.bincount(i, mag * n0, minlength=n)  # each agent's pairs in order
         f[0, :, 1] = np.bincount(i, mag * n1, minlength=n)
