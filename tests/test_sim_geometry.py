@@ -16,18 +16,20 @@ def _crowd(n, seed=0, side=None):
     return rng.uniform(-side / 2, side / 2, (n, 2))
 
 
-def test_sparse_pairs_are_the_close_dense_pairs():
-    pos = _crowd(120)
+@pytest.mark.parametrize("n,side", [(120, None), (300, 10.0)])  # a spread crowd; a jam (10^4 pairs)
+def test_sparse_pairs_are_the_close_dense_pairs(n, side):
+    pos = _crowd(n, side=side)
     dense = pair_geometry(pos[None], 3.0, dense_max=10**6)
     sparse = pair_geometry(pos[None], 3.0, dense_max=10)
     assert dense.dense and not sparse.dense
-    close = np.argwhere((dense.nd[0] <= 3.0) & ~np.eye(120, dtype=bool))  # [j, i] pairs
+    close = np.argwhere((dense.nd[0] <= 3.0) & ~np.eye(n, dtype=bool))  # [j, i] pairs
     got = set(zip(sparse.i.tolist(), sparse.j.tolist(), strict=True))
     assert {(int(i), int(j)) for j, i in close} <= got
     # the same values for the same pair, and sorted by (i, j)
     assert np.array_equal(sparse.nd, dense.nd[0][sparse.j, sparse.i])
     assert np.array_equal(sparse.d[:, 0], dense.ox[0][sparse.j, sparse.i])
     assert np.all(np.diff(sparse.i * 1000 + sparse.j) > 0)
+    assert np.array_equal(np.lexsort((sparse.j, sparse.i)), np.arange(len(sparse.i)))  # lexsort's order
 
 
 def test_k_nearest_matches_brute_force():
