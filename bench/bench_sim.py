@@ -13,8 +13,8 @@
    - *pymunk alone* (the floor): the same bodies and walls, velocities set in bulk
      (``pymunk.batch``), 2 steps of 0.05 s, positions read back in bulk.
 2. **Scaling over 3-300 pedestrians** at a constant density (0.15 per m^2: an open square room
-   that grows with the crowd, its 4 walls), the same three engines; the log-log slope between
-   neighbouring sizes (1 = linear) and our labelling's share.
+   that grows with the crowd, its 4 walls, and the same start without walls), the same three
+   engines; the log-log slope between neighbouring sizes (1 = linear) and our labelling's share.
 3. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
    (this process and its workers) with 1 and 2 workers, on the crowded stand-in mix
    (crowd_navigation, robot_crowding, perpendicular_traffic, parallel_traffic) with the balanced
@@ -70,8 +70,9 @@ def start_state(n_peds: int = N_PEDS, seed: int = 0, walls: bool = True):
     return spec
 
 
-def crowd_state(n_peds: int, seed: int = 0):
-    """``n_peds`` pedestrians crossing an open square room sized for :data:`DENSITY`."""
+def crowd_state(n_peds: int, seed: int = 0, walls: bool = True):
+    """``n_peds`` pedestrians crossing an open square room sized for :data:`DENSITY` (without
+    its 4 walls: the same start in open space)."""
     from dataclasses import replace
 
     from scenarios.catalogue import PED_RADIUS
@@ -99,7 +100,7 @@ def crowd_state(n_peds: int, seed: int = 0):
     speed[0] = 1.0
     is_robot = np.arange(n_peds + 1) == 0
     return replace(
-        template, walls=lay.walls.copy(), pos=pos, waypoints=goal[:, None, :], speed=speed,
+        template, walls=lay.walls.copy() if walls else np.zeros((0, 4)), pos=pos, waypoints=goal[:, None, :], speed=speed,
         radius=np.array(rad), mass=np.where(is_robot, 30.0, 70.0),
         max_speed=np.where(is_robot, 1.2 * speed, np.maximum(1.9, 1.4 * speed)),
         max_accel=np.where(is_robot, 1.5, 2.5), delay=np.zeros(n_peds + 1), modes=modes,
@@ -286,26 +287,34 @@ def _env_table(a, out):
 def _scaling_table(a, out):
     sizes = [int(x) for x in a.sizes.split(",")]
     print(f"\n## Scaling at {DENSITY:.3f} pedestrians per m^2 (open room, 4 walls; CPU ms per step)\n")
-    print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope "
+          "| stars, no walls | PySocialForce, no walls | pymunk, no walls | stars vs PySocialForce, no walls |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     scal, prev = [], None
     for n in sizes:
         steps = a.steps if n <= 100 else max(WINDOW_STEPS, a.steps // 2)
-        res = compare(crowd_state(n), steps, max(1, a.repeat - (n > 100)))
+        reps = max(1, a.repeat - (n > 100))
+        res = compare(crowd_state(n), steps, reps)
+        nw = compare(crowd_state(n, walls=False), steps, reps)
         s, p, f = res["stars"], res["pysocialforce"], res["pymunk"]
         row = {"pedestrians": n, "stars": s["ms_per_step"], "labelling": 1e3 * s["label_seconds"] / s["steps"],
-               "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"]}
+               "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"],
+               "stars_no_walls": nw["stars"]["ms_per_step"],
+               "pysocialforce_no_walls": nw["pysocialforce"] and nw["pysocialforce"]["ms_per_step"],
+               "pymunk_no_walls": nw["pymunk"]["ms_per_step"]}
         slope = psl = None
         if prev is not None:
             k = math.log(n / prev["pedestrians"])
             slope = math.log(row["stars"] / prev["stars"]) / k
             if row["pysocialforce"] and prev["pysocialforce"]:
                 psl = math.log(row["pysocialforce"] / prev["pysocialforce"]) / k
-        row.update(slope=slope, pysocialforce_slope=psl)
+        ratio_nw = row["pysocialforce_no_walls"] and row["pysocialforce_no_walls"] / row["stars_no_walls"]
+        row.update(slope=slope, pysocialforce_slope=psl, ratio_vs_pysocialforce_no_walls=ratio_nw)
         scal.append(row)
         prev = row
         print(f"| {n} | {row['stars']:.3f} | {row['labelling']:.3f} | {_fmt(row['pysocialforce'])} | {row['pymunk']:.4f} "
-              f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} |")
+              f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} | {row['stars_no_walls']:.3f} "
+              f"| {_fmt(row['pysocialforce_no_walls'])} | {row['pymunk_no_walls']:.4f} | {_fmt(ratio_nw, '.2f')}x |")
     out["scaling"] = scal
 
 
