@@ -13,17 +13,21 @@
    - *pymunk alone* (the floor): the same bodies and walls, velocities set in bulk
      (``pymunk.batch``), 2 steps of 0.05 s, positions read back in bulk.
 2. **Scaling over 3-300 pedestrians** at a constant density (0.15 per m^2: an open square room
-   that grows with the crowd, its 4 walls), the same three engines; the log-log slope between
-   neighbouring sizes (1 = linear) and our labelling's share.
+   that grows with the crowd, its 4 walls, and the same start without walls), the same three
+   engines; the log-log slope between neighbouring sizes (1 = linear) and our labelling's share.
 3. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
    (this process and its workers) with 1 and 2 workers, on the crowded stand-in mix
    (crowd_navigation, robot_crowding, perpendicular_traffic, parallel_traffic) with the balanced
    and the natural label mix, on crowd_navigation alone and on the default (whole catalogue,
-   balanced), and the 2-worker speed-up in wall time (which needs two idle CPUs).
+   balanced), and the 2-worker speed-up in wall time (which needs two idle CPUs) beside the
+   speed-up the runs' CPU seconds allow: one worker's CPU time over the parent's plus half the
+   two workers' (what two idle CPUs would give with the windows split evenly, counting none of
+   the parent's writing as overlapped with the workers).
 
 Times are CPU seconds of the engine's process (every engine here is single-threaded), so other
 load on a shared machine disturbs them less than wall time; each engine runs ``--repeat``
-times, interleaved, and the best run counts.
+times, interleaved, and the best run counts. Each table prints the load average before and
+after it (``load`` in the JSON).
 
     OMP_NUM_THREADS=1 NUMBA_NUM_THREADS=1 python bench/bench_sim.py [--quick] [--json out.json]
 """
@@ -66,8 +70,9 @@ def start_state(n_peds: int = N_PEDS, seed: int = 0, walls: bool = True):
     return spec
 
 
-def crowd_state(n_peds: int, seed: int = 0):
-    """``n_peds`` pedestrians crossing an open square room sized for :data:`DENSITY`."""
+def crowd_state(n_peds: int, seed: int = 0, walls: bool = True):
+    """``n_peds`` pedestrians crossing an open square room sized for :data:`DENSITY` (without
+    its 4 walls: the same start in open space)."""
     from dataclasses import replace
 
     from scenarios.catalogue import PED_RADIUS
@@ -95,7 +100,7 @@ def crowd_state(n_peds: int, seed: int = 0):
     speed[0] = 1.0
     is_robot = np.arange(n_peds + 1) == 0
     return replace(
-        template, walls=lay.walls.copy(), pos=pos, waypoints=goal[:, None, :], speed=speed,
+        template, walls=lay.walls.copy() if walls else np.zeros((0, 4)), pos=pos, waypoints=goal[:, None, :], speed=speed,
         radius=np.array(rad), mass=np.where(is_robot, 30.0, 70.0),
         max_speed=np.where(is_robot, 1.2 * speed, np.maximum(1.9, 1.4 * speed)),
         max_accel=np.where(is_robot, 1.5, 2.5), delay=np.zeros(n_peds + 1), modes=modes,
@@ -245,13 +250,13 @@ def main(argv=None) -> int:
         print("PySocialForce is not installed (pip install 'stars-socialnav[bench]'); its columns are '-'")
 
     parts = set(a.only.split(","))
-    # 1. env step against PySocialForce and the floor
-    if "env" in parts:
-        _env_table(a, out)
-    if "scaling" in parts:
-        _scaling_table(a, out)
-    if "generate" in parts:
-        _generate_table(a, out)
+    out["load"] = {}
+    for name, table in (("env", _env_table), ("scaling", _scaling_table), ("generate", _generate_table)):
+        if name in parts:
+            before = os.getloadavg()[0]
+            table(a, out)
+            out["load"][name] = [before, os.getloadavg()[0]]
+            print(f"\n(load average {before:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} CPUs)")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
@@ -282,46 +287,62 @@ def _env_table(a, out):
 def _scaling_table(a, out):
     sizes = [int(x) for x in a.sizes.split(",")]
     print(f"\n## Scaling at {DENSITY:.3f} pedestrians per m^2 (open room, 4 walls; CPU ms per step)\n")
-    print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    print("| pedestrians | stars | of which labelling | PySocialForce | pymunk alone | stars slope | PySocialForce slope "
+          "| stars, no walls | PySocialForce, no walls | pymunk, no walls | stars vs PySocialForce, no walls |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     scal, prev = [], None
     for n in sizes:
         steps = a.steps if n <= 100 else max(WINDOW_STEPS, a.steps // 2)
-        res = compare(crowd_state(n), steps, max(1, a.repeat - (n > 100)))
+        reps = max(1, a.repeat - (n > 100))
+        res = compare(crowd_state(n), steps, reps)
+        nw = compare(crowd_state(n, walls=False), steps, reps)
         s, p, f = res["stars"], res["pysocialforce"], res["pymunk"]
         row = {"pedestrians": n, "stars": s["ms_per_step"], "labelling": 1e3 * s["label_seconds"] / s["steps"],
-               "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"]}
+               "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"],
+               "stars_no_walls": nw["stars"]["ms_per_step"],
+               "pysocialforce_no_walls": nw["pysocialforce"] and nw["pysocialforce"]["ms_per_step"],
+               "pymunk_no_walls": nw["pymunk"]["ms_per_step"]}
         slope = psl = None
         if prev is not None:
             k = math.log(n / prev["pedestrians"])
             slope = math.log(row["stars"] / prev["stars"]) / k
             if row["pysocialforce"] and prev["pysocialforce"]:
                 psl = math.log(row["pysocialforce"] / prev["pysocialforce"]) / k
-        row.update(slope=slope, pysocialforce_slope=psl)
+        ratio_nw = row["pysocialforce_no_walls"] and row["pysocialforce_no_walls"] / row["stars_no_walls"]
+        row.update(slope=slope, pysocialforce_slope=psl, ratio_vs_pysocialforce_no_walls=ratio_nw)
         scal.append(row)
         prev = row
         print(f"| {n} | {row['stars']:.3f} | {row['labelling']:.3f} | {_fmt(row['pysocialforce'])} | {row['pymunk']:.4f} "
-              f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} |")
+              f"| {_fmt(slope, '.2f')} | {_fmt(psl, '.2f')} | {row['stars_no_walls']:.3f} "
+              f"| {_fmt(row['pysocialforce_no_walls'])} | {row['pymunk_no_walls']:.4f} | {_fmt(ratio_nw, '.2f')}x |")
     out["scaling"] = scal
 
 
 def _generate_table(a, out):
-    print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included)\n")
+    print(f"\n## stars generate ({a.windows} windows of 8 s at 5 Hz, labels included, best of "
+          f"{max(1, a.repeat - 1)})\n")
     print("| scenarios | label mix | median agents | workers | wall s | CPU s (parent + workers) | windows/s "
-          "| windows per CPU-second | speed-up |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+          "| windows per CPU-second | speed-up (wall) | speed-up (CPU-bound) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     gen = {}
+    reps = max(1, a.repeat - 1)
     for name, sc, mix in (("crowded", CROWDED, "balanced"), ("crowded_natural", CROWDED, "natural"),
                           ("crowd_navigation", "crowd_navigation", "natural"), ("default", None, "balanced")):
-        one = bench_generate(sc, a.windows, 1, mix)
-        two = bench_generate(sc, a.windows, 2, mix)
-        two["speedup"] = one["seconds"] / two["seconds"]
+        runs1, runs2 = [], []
+        for _ in range(reps):  # interleaved; the run with the least CPU time counts
+            runs1.append(bench_generate(sc, a.windows, 1, mix))
+            runs2.append(bench_generate(sc, a.windows, 2, mix))
+        one = min(runs1, key=lambda g: g["cpu_seconds"])
+        two = min(runs2, key=lambda g: g["cpu_seconds"])
+        two["speedup"] = min(g["seconds"] for g in runs1) / min(g["seconds"] for g in runs2)
+        two["cpu_speedup"] = one["cpu_seconds"] / (two["cpu_parent_seconds"] + two["cpu_worker_seconds"] / 2)
         gen[name] = {"1": one, "2": two}
         label = "the default mix" if sc is None else ("the crowded 4" if sc == CROWDED else sc)
         for g in (one, two):
             print(f"| {label} | {mix} | {g['median_agents']:g} | {g['workers']} | {g['seconds']:.1f} | "
                   f"{g['cpu_parent_seconds']:.1f} + {g['cpu_worker_seconds']:.1f} | {g['windows_per_s']:.1f} | "
-                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} |")
+                  f"{g['windows_per_cpu_s']:.1f} | {_fmt(g.get('speedup'), '.2f')} "
+                  f"| {_fmt(g.get('cpu_speedup'), '.2f')} |")
     print("\ntargets: >= 100 windows per CPU-second on the crowded mix, >= 1.8x with 2 workers "
           f"(wall time; needs 2 idle CPUs: load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     out["generate"] = dict(gen["default"]["1"], **gen)  # windows_per_s: the default mix, one worker

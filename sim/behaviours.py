@@ -108,6 +108,8 @@ class CrowdBehaviour:
         self.pause = np.array([st.get("pause", 0.0) for st in self.style], float)
         self.pause_at = np.array([st.get("pause_at", 0.0) for st in self.style], float)
         self._weaving, self._pausing = self.weave > 0, self.pause > 0
+        self._any_weave, self._any_pause = bool(self._weaving.any()), bool(self._pausing.any())
+        self._all_on = False
         self.triggered = np.zeros((b, n), bool)  # avoid: the robot entered the trigger region
         self.acted = np.zeros((b, n))  # seconds the mode-specific controller was in charge
         self.side = np.zeros((b, n))  # avoid / overtake side (+1 left of the robot's heading)
@@ -145,6 +147,8 @@ class CrowdBehaviour:
         self._tan_turn = np.tan(p.robot_max_turn)
         self._jerk_gain = np.sqrt(1 - p.jerk_memory**2)
         self._ped_jerk = self._jerk_gain * p.ped_noise
+        self._robot_jerk = (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None]
+        self._hesitate_p = self.hesitation * self.dt  # a hesitation's start chance per step
         r0 = self.radius[:, :1]
         self._follow_gap = p.follow_gap + self.radius + r0
         self._over_ahead = p.overtake_ahead + self.radius + r0
@@ -194,6 +198,7 @@ class CrowdBehaviour:
         """
         if geom is None:
             geom = self.geometry(pos)
+        self._all_on = bool(active.all())
         return self._walker(pos, vel, target, active, ignore_robot, robot_gain, final, geom)[0]
 
     def _walker(self, pos, vel, target, active, ignore_robot, robot_gain, final, geom):
@@ -204,7 +209,7 @@ class CrowdBehaviour:
         dist = _norm(tg)
         e = tg / np.maximum(dist, 1e-9)[..., None]
         slow = np.minimum(1.0, dist / p.arrive)
-        if final is not None:
+        if final is not None and final is not self._ones:
             slow = np.where(final, slow, 1.0)
         v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
@@ -222,11 +227,21 @@ class CrowdBehaviour:
         f_wall = None
         if geom.wn is not None:
             wn = geom.wn
-            wm = p.wall_strength * np.exp(-np.maximum(wn - self._r_row, 0.0) / p.wall_range) * (wn < 1.5)
+            wm = wn - self._r_row  # in place below: wall_strength * exp(-max(., 0) / range)
+            np.maximum(wm, 0.0, out=wm)
+            np.negative(wm, out=wm)
+            wm /= p.wall_range
+            np.exp(wm, out=wm)
+            wm *= p.wall_strength
+            wm *= wn < 1.5
             inv = np.maximum(wn, 1e-9)
             f_wall = np.empty((self.b, self.n, 2))
-            f_wall[..., 0] = (wm * geom.wx / inv).sum(1)  # wall rows in order
-            f_wall[..., 1] = (wm * geom.wy / inv).sum(1)
+            fx = wm * geom.wx
+            fx /= inv
+            f_wall[..., 0] = np.add.reduce(fx, 1)  # wall rows in order
+            np.multiply(wm, geom.wy, out=fx)
+            fx /= inv
+            f_wall[..., 1] = np.add.reduce(fx, 1)
             f += f_wall
         return v0 + f, v0, f_wall, (e, dist, slow)
 
@@ -234,8 +249,9 @@ class CrowdBehaviour:
         """Agent repulsion over all pairs, laid out ``[b, j, i]`` (neighbour rows, agent columns)."""
         p = self.p
         nd = pairs.nd
-        mask = (nd < p.agent_cutoff) & pair_ok_t
-        if not active.all():
+        mask = nd < p.agent_cutoff
+        mask &= pair_ok_t
+        if not self._all_on:
             mask &= active[:, :, None] & active[:, None, :]
         inv = np.maximum(nd, 1e-9)
         n0, n1 = pairs.ox / inv, pairs.oy / inv
@@ -262,8 +278,17 @@ class CrowdBehaviour:
         n = self.n
         act, hd, rad = active[0], heading[0], self.radius[0]
         i, j = pairs.i, pairs.j
-        keep = (pairs.nd < p.agent_cutoff) & act[i] & act[j] & ~((j == 0) & ignore_robot[0][i])
-        i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
+        keep = pairs.nd < p.agent_cutoff
+        if not self._all_on:
+            keep &= act[i]
+            keep &= act[j]
+        to_robot = np.flatnonzero(j == 0)  # at most one pair per agent: the robot's few rows
+        keep[to_robot] &= ~ignore_robot[0][i[to_robot]]
+        if not keep.all():
+            i, j, d, nd = i[keep], j[keep], pairs.d[keep], pairs.nd[keep]
+            to_robot = np.flatnonzero(j == 0)
+        else:
+            d, nd = pairs.d, pairs.nd
         inv = np.maximum(nd, 1e-9)
         n0, n1 = d[:, 0] / inv, d[:, 1] / inv
         gap = nd - rad[i] - rad[j]
@@ -272,8 +297,8 @@ class CrowdBehaviour:
         cos_phi = -(n0 * hi[:, 0] + n1 * hi[:, 1])
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
         if robot_gain is not None:
-            mag = np.where(j == 0, mag * robot_gain[0][i], mag)
-        mag = mag * w
+            mag[to_robot] *= robot_gain[0][i[to_robot]]
+        mag *= w
         f = np.empty((1, n, 2))
         f[0, :, 0] = np.bincount(i, mag * n0, minlength=n)  # each agent's pairs in order
         f[0, :, 1] = np.bincount(i, mag * n1, minlength=n)
@@ -298,6 +323,7 @@ class CrowdBehaviour:
         commands and state are untouched by it either way).
         """
         p = self.p
+        self._all_on = bool(active.all())  # most steps: every agent is in the scene
         rp, rv = pos[:, 0], vel[:, 0]
         r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
@@ -361,14 +387,17 @@ class CrowdBehaviour:
         self.jerk[:, 1:] = p.jerk_memory * self.jerk[:, 1:] + self._ped_jerk * noise[:, 1:]
         v[:, 1:] += self.jerk[:, 1:]
         v = _clip_norm(v, self.max_speed)
-        return np.where(active[..., None], v, 0.0)
+        return v if self._all_on else np.where(active[..., None], v, 0.0)
 
     def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
         """avoid: step out of the robot's look-ahead corridor."""
         p = self.p
         sel = self._mode[AVOID] & active
+        near = dist < p.avoid_trigger
+        if not (sel & (near | self.triggered)).any():
+            return v  # no one can trigger now, no one has: nothing below would change
         in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
-        trig = sel & in_path & (dist < p.avoid_trigger) & (self.t >= p.reaction_time)
+        trig = sel & in_path & near & (self.t >= p.reaction_time)
         new = trig & (self.side == 0)
         any_new = bool(new.any())
         if any_new:
@@ -516,7 +545,7 @@ class CrowdBehaviour:
         """
         p = self.p
         e = goal[0][:, 0]
-        if self._weaving.any():
+        if self._any_weave:
             # detour: from weave_at on, the planned heading swings +-weave around the goal
             # bearing (from 0, so it turns smoothly); the local planner below (avoidance,
             # heading limit) works around that planned heading
@@ -538,7 +567,10 @@ class CrowdBehaviour:
         n_ij = d / np.maximum(nd, 1e-9)[..., None]
         cos_phi = -_bmv(n_ij, e)
         w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
-        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w * active[:, 1:] * (nd < 4.0)
+        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w
+        if not self._all_on:
+            mag = mag * active[:, 1:]
+        mag *= nd < 4.0
         v = v + (mag[..., None] * n_ij).sum(1)
         left = e[:, ::-1] * _LEFT
         right = -left
@@ -553,18 +585,17 @@ class CrowdBehaviour:
         lim = self._tan_turn * ahead_fwd
         side = np.minimum(np.maximum(side, -lim), lim)
         v = ahead_fwd[:, None] * e + side[:, None] * left
-        self.jerk[:, 0] = (p.jerk_memory * self.jerk[:, 0]
-                           + (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None] * noise[:, 0])
+        self.jerk[:, 0] = p.jerk_memory * self.jerk[:, 0] + self._robot_jerk * noise[:, 0]
         v = v + self.jerk[:, 0]
         # hesitation: a short stop now and then
         stopped = self.hesitate_left > 0
         if stopped.any():
             self.hesitate_left = np.where(stopped, self.hesitate_left - self.dt, self.hesitate_left)
             v = np.where(stopped[:, None], v * 0.0, v)
-        start = ~stopped & (uniform[:, 0] < self.hesitation * self.dt)
+        start = ~stopped & (uniform[:, 0] < self._hesitate_p)
         if start.any():
             self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
-        if self._pausing.any():  # the planned stop: stand still, then move on
+        if self._any_pause:  # the planned stop: stand still, then move on
             paused = self._pausing & (self.t >= self.pause_at - 1e-9) & (self.t < self.pause_at + self.pause - 1e-9)
             v = np.where(paused[:, None], 0.0, v)
         return v
