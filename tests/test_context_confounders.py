@@ -106,3 +106,56 @@ def test_waiting_for_a_person_looks_like_waiting_for_the_robot(family):
     assert abs(y[:, 2].mean() - p[:, 2].mean()) / RATE <= 0.4  # ends (s)
     assert abs(y[:, 3].mean() - p[:, 3].mean()) <= 0.25  # closest approach (m)
     assert abs(y[:, 4].mean() - p[:, 4].mean()) <= 1.0  # the robot's heading (deg)
+
+
+# ----------------------------------------------------------------------------- a follower's companions
+
+FO = ACTIONS.index("follow")
+COMPANIONS = ("left companion", "right companion")
+
+
+def _companions(windows: int):
+    """Per left or right companion of follower_companions: (walker present, cause, observed,
+    mean along and |lateral| offset from the robot in its frame, own mean speed, robot mean speed)."""
+    f = CAT["follower_companions"]
+    out = []
+    for i in range(windows):
+        ro = simulate_window(f, np.random.default_rng(np.random.SeedSequence([5, i])))
+        sc = to_scenario(ro, f"follower_companions/{i}", {})
+        names = [f.groups[g].name for g in ro.spec.group]
+        walker = "walker" in names
+        xy, h = sc.tracks[:, :, :2], sc.tracks[0, :, 2]
+        fwd = np.stack([np.cos(h), np.sin(h)], -1)
+        left = np.stack([-np.sin(h), np.cos(h)], -1)
+        r_speed = np.hypot(*np.diff(xy[0], axis=0).T).mean() * RATE
+        for a in (k for k in range(1, len(names)) if names[k] in COMPANIONS):
+            rel = xy[a] - xy[0]
+            out.append((walker, sc.node_labels["cause"][a], sc.node_labels["observed"][a],
+                        (rel * fwd).sum(-1).mean(), np.abs((rel * left).sum(-1)).mean(),
+                        np.hypot(*np.diff(xy[a], axis=0).T).mean() * RATE, r_speed))
+    return np.array(out, float)
+
+
+def test_the_walker_decides_the_companions_label():
+    """With a walker following the robot its companions follow; without one they do not
+    consider the robot; both cases occur, and the observed labels agree."""
+    s = _companions(24)
+    w = s[:, 0] == 1
+    assert w.sum() >= 8 and (~w).sum() >= 8
+    assert (s[w, 1] == FO).all() and (s[~w, 1] == NC).all()
+    assert (s[:, 2] == s[:, 1]).mean() >= 0.9
+
+
+def test_a_follower_companion_walks_like_one_on_its_own():
+    """The companions keep the same place and pace relative to the robot, and the robot drives
+    as fast, whether they walk beside a follower or by themselves: what tells the label is the
+    walker, another agent (docs/labels.md, "Context certificate"; measured, seed 5: along
+    -1.78 / -1.78 m, lateral 1.13 / 1.06 m, speed 0.85 / 0.82 m/s, with / without)."""
+    s = _companions(24)
+    w, o = s[s[:, 0] == 1], s[s[:, 0] == 0]
+    assert abs(w[:, 3].mean() - o[:, 3].mean()) <= 0.1  # along the robot's heading (m)
+    assert abs(w[:, 4].mean() - o[:, 4].mean()) <= 0.12  # beside it (m): the walker pushes them out a little
+    assert abs(w[:, 5].mean() - o[:, 5].mean()) <= 0.05  # own speed (m/s)
+    assert abs(w[:, 6].mean() - o[:, 6].mean()) <= 0.06  # the robot's speed (m/s): a walker pushes it from behind
+    # and the spread of the companions' own speeds covers the robot's
+    assert o[:, 5].min() <= w[:, 5].min() and o[:, 5].max() >= w[:, 5].max()
