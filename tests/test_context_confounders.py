@@ -150,7 +150,8 @@ def test_a_follower_companion_walks_like_one_on_its_own():
     """The companions keep the same place and pace relative to the robot, and the robot drives
     as fast, whether they walk beside a follower or by themselves: what tells the label is the
     walker, another agent (docs/labels.md, "Context certificate"; measured, seed 5: along
-    -1.78 / -1.78 m, lateral 1.13 / 1.06 m, speed 0.85 / 0.82 m/s, with / without)."""
+    -1.78 / -1.78 m, lateral 1.13 / 1.06 m, speed 0.85 / 0.82 m/s, the robot 0.85 / 0.82 m/s,
+    with / without)."""
     s = _companions(24)
     w, o = s[s[:, 0] == 1], s[s[:, 0] == 0]
     assert abs(w[:, 3].mean() - o[:, 3].mean()) <= 0.1  # along the robot's heading (m)
