@@ -14,7 +14,8 @@ from stars.labels import label_actions
 from stars.vocab import ACTIONS
 
 AV, FO, NC, OV, YI = (ACTIONS.index(m) for m in ("avoid", "follow", "not_consider", "overtake", "yield"))
-CONTEXT_FAMILIES = ("companion_follower", "crowd_parting", "door_queue", "group_leader_choice")
+CONTEXT_FAMILIES = ("companion_follower", "crowd_parting", "door_queue", "follower_companions", "group_gives_way",
+                    "group_leader_choice")
 
 
 # ----------------------------------------------------------------------------- sim.context by hand
