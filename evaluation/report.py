@@ -37,7 +37,7 @@ from evaluation.fmt import row as _row
 from evaluation.plots import efficiency_figure, save_figure
 from evaluation.results import Results
 from evaluation.seedstats import lookup as pretrain_lookup
-from evaluation.seedstats import pretrain_summary, pretrain_table
+from evaluation.seedstats import paired_gap_table, paired_gaps, pretrain_summary, pretrain_table
 from stars.outdir import OutDir
 
 CSV_FIELDS = ("method", "task", "metric", "fraction", "seed", "value")
@@ -334,6 +334,11 @@ def render_markdown(res: Results, summary, title: str, command: str, config: dic
             parts += ["Over pretraining seeds: per pretraining seed the mean over label seeds, then the mean ± "
                       "std (ddof 0) of those means across pretraining seeds (the main table's ± pools both "
                       "kinds of seed):", "", ptable, ""]
+            gtable = paired_gap_table(res, task, psummary, headline_fold(res, task))
+            if gtable:
+                parts += ["Pretraining's gain, paired by pretraining seed: per seed the STARS row's mean over "
+                          "label seeds minus that of the random encoder drawn from the same seed, then the "
+                          "mean ± std (ddof 0) of those gaps:", "", gtable, ""]
         if any(s["task"] == task.name and s["metric"] == "macro_f1_present" for s in summary):
             parts += ["Macro F1 over the classes present in the scored items (see the notes):", "",
                       headline_table(res, task, summary, metric="macro_f1_present"), ""]
@@ -425,6 +430,7 @@ def write_report(res: Results, out_dir, title: str, command: str, config: dict, 
             "headline": res.headline, "intervals": res.intervals,
             "interval_units": [dict(task=k[0], fold=k[1], groups=v) for k, v in res.interval_units.items()],
             "pretrain_seeds": res.pretrain_seeds, "pretrain_summary": psummary, "random_of": res.random_of,
+            "paired_gaps": paired_gaps(psummary, res.random_of),
             "beyond_paper": res.beyond_paper,
             "chance": res.chance, "class_counts": res.class_counts, "caveats": found},
             indent=1, sort_keys=True, default=str))

@@ -71,3 +71,47 @@ def pretrain_table(res, task, psummary, fold: str | None) -> str:
             continue  # another seed set: its row is in the table above
         per.append(f"| {_row(m, res.beyond_paper)} | " + " | ".join(f"{v:.3f}" for v in s["per_seed"]) + " |")
     return "\n".join(lines + per)
+
+
+def paired_gaps(psummary, random_of: dict, fold: str | None = None) -> list[dict]:
+    """Pretrained minus its random encoder, paired by pretraining seed.
+
+    For every ``{random row: STARS row}`` of ``random_of`` measured over the same pretraining
+    seeds, per task, metric and fraction: ``per_seed`` = each seed's mean over label seeds of the
+    STARS row minus that of the random encoder drawn from the same seed, and their ``mean`` and
+    ``std`` (ddof 0). Pairing removes what a seed shares between the two (its label subsets are
+    the same; so is the scaler), so this std is what the *gain* varies with pretraining.
+    """
+    look = lookup(psummary, fold)
+    out = []
+    for rnd, stars in random_of.items():
+        for (m, t, k, f), a in look.items():
+            if m != stars or (rnd, t, k, f) not in look:
+                continue
+            b = look[(rnd, t, k, f)]
+            if a["pretrain_seeds"] != b["pretrain_seeds"]:
+                continue
+            d = np.asarray(a["per_seed"]) - np.asarray(b["per_seed"])
+            out.append(dict(method=stars, random=rnd, task=t, metric=k, fraction=f,
+                            pretrain_seeds=a["pretrain_seeds"], per_seed=[float(x) for x in d],
+                            mean=float(d.mean()), std=float(d.std())))
+    return out
+
+
+def paired_gap_table(res, task, psummary, fold: str | None = None) -> str:
+    """Markdown: one row per STARS method with a seed-paired random encoder, mean ± std of the
+    paired gaps of the headline per fraction (empty when there is none)."""
+    gaps = [g for g in paired_gaps(psummary, res.random_of, fold)
+            if g["task"] == task.name and g["metric"] == task.headline]
+    if not gaps:
+        return ""
+    by = {(g["method"], g["fraction"]): g for g in gaps}
+    fr = res.fractions
+    lines = ["| Method minus its random encoder | pretraining seeds | " + " | ".join(pct(f) for f in fr) + " |",
+             "|---|---|" + "---|" * len(fr)]
+    for m in [m for m in res.methods if any((m, f) in by for f in fr)]:
+        g0 = next(by[(m, f)] for f in fr if (m, f) in by)
+        cells = [f"{by[(m, f)]['mean']:+.3f} ± {by[(m, f)]['std']:.3f}" if (m, f) in by else "" for f in fr]
+        lines.append(f"| {_row(m, res.beyond_paper)} | {', '.join(map(str, g0['pretrain_seeds']))} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)

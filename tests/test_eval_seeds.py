@@ -139,3 +139,46 @@ def test_kfold_pooled_rows_keep_the_pretraining_seed(seeded, tmp_path):
                          and int(r["pretrain_seed"]) == p]) for p in SEEDS]
     assert got["std"] == pytest.approx(float(np.std(per_seed)), abs=1e-12)
     assert "Over pretraining seeds" in md
+
+
+def test_paired_gaps_by_hand():
+    """Two pretraining seeds: the gap is paired seed by seed, so a seed that lifts both rows
+    alike leaves the gap's std at 0 (by hand: (0.7 - 0.5) and (0.9 - 0.7) = 0.2 and 0.2)."""
+    from types import SimpleNamespace
+
+    from evaluation.seedstats import paired_gap_table, paired_gaps, pretrain_summary
+    from evaluation.tasks import Task
+
+    rows = []
+    for method, vals in (("STARS-He", {0: [0.6, 0.8], 1: [0.9, 0.9]}),
+                         ("Random encoder (He)", {0: [0.5, 0.5], 1: [0.7, 0.7]})):
+        for ps, vs in vals.items():
+            for s, v in enumerate(vs):
+                rows.append(dict(method=method, task="cause", metric="macro_f1", fraction=0.1, seed=s,
+                                 value=v, pretrain_seed=ps))
+    res = SimpleNamespace(rows=rows, random_of={"Random encoder (He)": "STARS-He"}, fractions=[0.1],
+                          methods=["STARS-He", "Random encoder (He)"], beyond_paper={})
+    ps = pretrain_summary(res)
+    (g,) = paired_gaps(ps, res.random_of)
+    assert g["per_seed"] == pytest.approx([0.2, 0.2]) and g["mean"] == pytest.approx(0.2)
+    assert g["std"] == pytest.approx(0.0, abs=1e-12)
+    # unpaired, the two rows' own stds are 0.1 each: pairing is what removes the shared seed effect
+    assert {s["method"]: s["std"] for s in ps} == pytest.approx({"STARS-He": 0.1, "Random encoder (He)": 0.1})
+    table = paired_gap_table(res, Task("cause", "node", ("a", "b", "c")), ps)
+    assert "| STARS-He | 0, 1 | +0.200 ± 0.000 |" in table
+
+
+def test_report_pairs_each_run_with_its_own_random_encoder(report):
+    """The end-to-end report's paired gaps equal the CSV rows recomputed seed by seed."""
+    rows, res, md = report
+    assert "Pretraining's gain, paired by pretraining seed" in md
+    for frac in (0.2, 1.0):
+        def seed_means(method, frac=frac):
+            sel = [r for r in rows if (r["method"], r["task"], r["metric"]) == (method, "cause", "macro_f1")
+                   and float(r["fraction"]) == frac]
+            return np.array([np.mean([float(r["value"]) for r in sel if int(r["pretrain_seed"]) == p]) for p in SEEDS])
+        want = seed_means("STARS-He") - seed_means("Random encoder (He)")
+        got = next(g for g in res["paired_gaps"] if (g["method"], g["task"], g["fraction"]) == ("STARS-He", "cause", frac))
+        assert got["random"] == "Random encoder (He)"
+        np.testing.assert_allclose(got["per_seed"], want, atol=1e-9)
+        assert got["std"] == pytest.approx(float(want.std()), abs=1e-9)
