@@ -64,10 +64,8 @@ def store_batches(loaded, store_path, split: str | None = None, batch_size: int 
     store = Store(store_path)
     try:
         check_store(loaded, store)
-        cfg = loaded.config
-        ds = WindowDataset(store, split=split, scaler=scaler_for(loaded.scaler, store.info.name),
-                           num_steps=cfg.num_steps if cfg.variant == "ho" else None,
-                           edge_knn=getattr(cfg, "edge_knn", 0))
+        ds = WindowDataset.for_config(store, loaded.config, split=split,
+                                      scaler=scaler_for(loaded.scaler, store.info.name))
         n = len(ds) if max_windows <= 0 else min(len(ds), int(max_windows))
         device = next(loaded.model.parameters()).device
         for s in range(0, n, batch_size):

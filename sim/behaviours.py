@@ -136,7 +136,6 @@ class CrowdBehaviour:
         gain = np.where(m == AVOID, p.robot_repulsion_avoid, 1.0)
         gain[:, 0] = 1.0
         self._gain = gain
-        self._ones = np.ones((b, n), bool)
         self._walls = Walls(self.walls)
         self._r_row, self._r_col = self.radius[:, None, :], self.radius[:, :, None]
         # [b, j, i]: may i be pushed by j (not itself; not the robot when i ignores it)
@@ -209,7 +208,7 @@ class CrowdBehaviour:
         dist = _norm(tg)
         e = tg / np.maximum(dist, 1e-9)[..., None]
         slow = np.minimum(1.0, dist / p.arrive)
-        if final is not None and final is not self._ones:
+        if final is not None:  # None: every agent is on its last leg
             slow = np.where(final, slow, 1.0)
         v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
@@ -355,8 +354,6 @@ class CrowdBehaviour:
             self._lat0_missing = bool(np.isnan(self.lat0).any())
         robot_on = active[:, :1]
 
-        if final is None:
-            final = self._ones
         v, v0, f_wall, goal = self._walker(pos, vel, target, active, None, self._gain, final, geom)
         v_link_social = v - v0 if self._has_link else None  # linked pedestrians' social terms
         v[:, 0] = self._robot(pos, vel, active, noise, uniform, goal, f_wall,

@@ -187,8 +187,7 @@ class WindowDataset(torch.utils.data.Dataset):
         STARS-Ho resamples every window to ``config.num_steps``, STARS-He keeps each dataset's own;
         batches carry the configuration's edge set (``config.edge_knn``)."""
         steps = config.num_steps if config.variant == "ho" else None
-        return cls(stores, split=split, scaler=scaler, num_steps=steps, cache=cache,
-                   edge_knn=getattr(config, "edge_knn", 0))
+        return cls(stores, split=split, scaler=scaler, num_steps=steps, cache=cache, edge_knn=config.edge_knn)
 
     def __len__(self) -> int:
         return int(self._index.size)
@@ -271,7 +270,7 @@ class WindowDataset(torch.utils.data.Dataset):
         return out
 
     def collate(self, windows: Sequence[Window]) -> Batch:
-        return collate(windows, scaler=self.scaler, edge_knn=getattr(self, "edge_knn", 0))
+        return collate(windows, scaler=self.scaler, edge_knn=self.edge_knn)
 
     def batch(self, positions) -> Batch:
         """The collated :class:`Batch` of the windows at ``positions``."""
