@@ -40,10 +40,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from stars.batch import collate  # noqa: E402
 from stars.config import get_config  # noqa: E402
 from stars.model import DatasetSpec, StarsVAE  # noqa: E402
-from stars.model.sparsity import knn_pair_index  # noqa: E402
-from stars.model.testing import make_batch, random_scenarios, synthetic_info  # noqa: E402
+from stars.model.testing import random_scenarios, synthetic_info  # noqa: E402
 
 # name -> (config overrides, bf16 autocast, k nearest, exact)
 OPTIONS = {
@@ -66,10 +66,9 @@ def build(name: str, n: int, t: int, bsz: int, option: str, seed: int = 0):
     cfg = get_config(name, {"num_steps": t, **overrides})
     torch.manual_seed(seed)  # every option starts from the same weights
     model = StarsVAE(cfg, [DatasetSpec.from_info(info, t)])
-    batch = make_batch(random_scenarios(bsz, info, t, n_range=(n, n), seed=seed + 1, dropout_steps=0.05,
-                                        partial=0.5), info)
-    if k:
-        batch.pair_index = knn_pair_index(batch.edge_feats, batch.edge_mask, batch.is_robot, k)
+    # the training pipeline's own collation (raw features; k nearest picked there, as in a run)
+    batch = collate(random_scenarios(bsz, info, t, n_range=(n, n), seed=seed + 1, dropout_steps=0.05,
+                                     partial=0.5), info=info, scale=False, edge_knn=k)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     return model, batch, opt, bf16
 

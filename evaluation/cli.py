@@ -184,14 +184,23 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
     scratch = Path(tempfile.mkdtemp(dir=out.parent if out.parent.exists() else None, prefix=".eval-scratch-"))
     try:
         if exp.pretrain:
+            from evaluation.experiment import pretrain_seed_list
             from stars.train import pretrain
+            from stars.train.files import SEEDS
+            from stars.train.seeds import pretrain_seeds
 
             for p in exp.pretrain:
                 rd = out.parent / f"{out.name}-runs" / p.get("name", "run")
-                if not (rd / "checkpoints" / "best.pt").exists():
-                    pretrain(p.get("data") or [exp.data], p.get("config", "cpu-he"), rd,
-                             seed=int(p.get("seed", 0)), epochs=p.get("epochs"), progress=progress,
-                             overrides=p.get("overrides"))
+                data, config = p.get("data") or [exp.data], p.get("config", "cpu-he")
+                seeds = pretrain_seed_list(p)
+                if seeds is not None:
+                    # a seed folder from an earlier (or interrupted) call continues: finished seed
+                    # runs stay as they are, the others resume from their last epoch
+                    pretrain_seeds(data, config, rd, seeds, epochs=p.get("epochs"), progress=progress,
+                                   overrides=p.get("overrides"), resume=(rd / SEEDS).exists())
+                elif not (rd / "checkpoints" / "best.pt").exists():
+                    pretrain(data, config, rd, seed=int(p.get("seed", 0)), epochs=p.get("epochs"),
+                             progress=progress, overrides=p.get("overrides"))
                 if str(rd) not in exp.runs:
                     exp.runs.append(str(rd))
         res = run_experiment(exp, out_dir=scratch, progress=progress, threads=n_threads)

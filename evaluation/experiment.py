@@ -15,11 +15,13 @@ An experiment file (TOML or JSON) holds the fields of :class:`Experiment`; for e
     protocol = "split"                      # or "leave-one-group-out", or "kfold" (folds x repeats)
     pair_readouts = ["zcat", "zsym", "pre-mp", "raw"]   # pair tasks (e.g. same_group) only
 
-    [[pretrain]]                            # optional: runs to pretrain first (into OUT/runs/)
+    [[pretrain]]                            # optional: runs to pretrain first (into OUT-runs/NAME)
     name = "he-synthetic-only"
     config = "cpu-he"
     data = ["data/synthetic.h5"]            # cross-dataset transfer: pretrain on another store
     epochs = 10
+    seeds = 3                               # or seed = 0; a count or a list, as `stars pretrain --seeds`
+    overrides = { objective = "paper" }     # config fields, as `stars pretrain --set`
 
 :func:`run_experiment` returns every number as rows ``(method, task, metric, fraction, seed,
 value)``; :mod:`evaluation.report` writes them. Everything random is drawn from the seeds, so
@@ -62,7 +64,8 @@ class Experiment:
     """Pretrained run folders; each becomes a method (its name from the run's variant). A folder
     of pretraining seed runs (``stars pretrain --seeds``) is one method measured over its seeds."""
     pretrain: list[dict] = field(default_factory=list)
-    """Runs to pretrain first: ``{name, config, data: [stores], epochs, seed, overrides}``."""
+    """Runs to pretrain first: ``{name, config, data: [stores], epochs, seed | seeds, overrides}``
+    (``seeds``: a count or a list, as ``stars pretrain --seeds``: one method over its seeds)."""
     tasks: list[str] = field(default_factory=list)
     """Task specs ``NAME[:CLASS,...]`` (empty: every label of the store)."""
     fractions: list[float] = field(default_factory=lambda: list(DEFAULT_FRACTIONS))
@@ -167,8 +170,58 @@ class Experiment:
         if not 0.0 < float(self.inner_val_fraction) < 1.0:
             raise UserError(f"{where}: inner_val_fraction must be in (0, 1), got {self.inner_val_fraction!r}")
         _ = self.seed_list
+        names = [check_pretrain_entry(p, i, where) for i, p in enumerate(self.pretrain)]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise UserError(f"{where}: [[pretrain]] names {dup} appear more than once (each is a run folder)")
         if not self.data:
             raise UserError(f"{where}: no store to probe (data = ...)")
+
+
+PRETRAIN_KEYS = ("name", "config", "data", "epochs", "seed", "seeds", "overrides")
+"""The fields of one ``[[pretrain]]`` entry."""
+
+
+def check_pretrain_entry(p, i: int, where: str) -> str:
+    """One ``[[pretrain]]`` entry checked (UserError naming the entry and field); returns its name."""
+    what = f"{where}: [[pretrain]] entry {i + 1}"
+    if not isinstance(p, dict):
+        raise UserError(f"{what}: expected a table, got {p!r}")
+    bad = sorted(set(p) - set(PRETRAIN_KEYS))
+    if bad:
+        raise UserError(f"{what}: unknown fields {bad}; known: {list(PRETRAIN_KEYS)}")
+    name = p.get("name", "run")
+    if not isinstance(name, str) or not name or "/" in name or name in (".", ".."):
+        raise UserError(f"{what}: name must be a folder name, got {name!r}")
+    if "seed" in p and "seeds" in p:
+        raise UserError(f"{what} ({name}): give seed or seeds, not both")
+    if "seeds" in p:
+        pretrain_seed_list(p, f"{what} ({name})")
+    elif "seed" in p and (isinstance(p["seed"], bool) or not isinstance(p["seed"], int) or p["seed"] < 0):
+        raise UserError(f"{what} ({name}): seed must be a whole number >= 0, got {p['seed']!r}")
+    if not isinstance(p.get("overrides", {}), dict):
+        raise UserError(f"{what} ({name}): overrides must be a table of config fields, got {p['overrides']!r}")
+    from stars.config import get_config
+
+    try:  # the preset and its overrides, before any long work
+        get_config(p.get("config", "cpu-he"), p.get("overrides"))
+    except UserError as e:
+        raise UserError(f"{what} ({name}): {e}") from None
+    return name
+
+
+def pretrain_seed_list(p: dict, what: str = "[[pretrain]]") -> list[int] | None:
+    """The seeds of a ``[[pretrain]]`` entry: ``seeds = K`` (0..K-1) or a list; None for one run."""
+    from stars.train.seeds import check_seeds
+
+    if "seeds" not in p:
+        return None
+    k = p["seeds"]
+    if isinstance(k, list):
+        return check_seeds(k, f"{what}: seeds")
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise UserError(f"{what}: seeds must be a count >= 1 or a list of seeds, got {k!r}")
+    return list(range(k))
 
 
 def load_experiment(path) -> Experiment:

@@ -206,3 +206,24 @@ def test_a_knn_run_resumes_on_its_graph_and_repeats_bytes(knn_run, tmp_path, cap
     assert _cli("pretrain", "--data", store, "--config", "tiny-he", "--epochs", "2", "--out", complete,
                 "--no-progress") == 0
     assert _losses(complete) != _losses(again)
+
+
+def test_the_training_speed_benchmark_builds_its_k_nearest_set_as_collate_does():
+    """bench/bench_train_speed.py times batches from the pipeline's own collation: its knn8 case
+    keeps each observer's 8 nearest sources plus the robot pairs, fewer than the complete graph."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bench_train_speed.py"
+    spec = importlib.util.spec_from_file_location("bench_train_speed", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    n, t, b = 12, 8, 2
+    rows = {r["option"]: r for r in bench.bench("tiny-he", n, t, b, ["baseline", "knn8"], rounds=1, warmup=1)}
+    _, batch, _, _ = bench.build("tiny-he", n, t, b, "knn8")
+    info = synthetic_info("syn", d_v=0, window_steps=t)
+    raw = collate(random_scenarios(b, info, t, n_range=(n, n), seed=1, dropout_steps=0.05, partial=0.5),
+                  info=info, scale=False)
+    assert torch.equal(batch.pair_index, knn_pair_index(raw.edge_feats, raw.edge_mask, raw.is_robot, 8))
+    assert rows["knn8"]["pairs"] == batch.pair_index.shape[0] < rows["baseline"]["pairs"]
+    assert rows["baseline"]["pairs"] == raw.pair_index.shape[0]

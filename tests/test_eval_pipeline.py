@@ -161,7 +161,7 @@ def test_experiment_file(tmp_path):
     import evaluation
 
     shipped = sorted((Path(evaluation.__file__).parent / "experiments").glob("*.toml"))
-    assert len(shipped) >= 5  # synthetic, navwareset, sim2real, eth_observed, eth_groups
+    assert len(shipped) >= 9  # synthetic, navwareset, sim2real, eth_observed, eth_groups, pretraining_* (4)
     for path in shipped:
         exp = load_experiment(path)
         exp.validate(where=str(path))

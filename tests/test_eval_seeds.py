@@ -182,3 +182,73 @@ def test_report_pairs_each_run_with_its_own_random_encoder(report):
         assert got["random"] == "Random encoder (He)"
         np.testing.assert_allclose(got["per_seed"], want, atol=1e-9)
         assert got["std"] == pytest.approx(float(want.std()), abs=1e-9)
+
+
+def _experiment(tmp_path, store, body):
+    f = tmp_path / "exp.toml"
+    f.write_text(f'data = "{store}"\nseeds = 2\nfractions = [0.2, 1.0]\nbaselines = ["weighted-random"]\n'
+                 f'plots = false\ncertificate = false\n{body}')
+    return f
+
+
+def test_an_experiment_pretrains_a_seed_folder_as_stars_pretrain_seeds_does(seeded, tmp_path):
+    """`[[pretrain]] seeds = 3` writes the folder `stars pretrain --seeds 3` writes (the same weights
+    seed by seed), probes it as one method over its seeds, and a second call trains nothing again."""
+    d, store, runs = seeded
+    f = _experiment(tmp_path, store, '[[pretrain]]\nname = "he"\nconfig = "tiny-he"\nepochs = 1\nseeds = 3\n')
+    out = tmp_path / "rep"
+    assert main(["evaluate", "--experiment", str(f), "--out", str(out), "--no-progress"]) == 0
+    folder = tmp_path / "rep-runs" / "he"
+    index = json.loads((folder / "seeds.json").read_text())
+    assert index == json.loads((runs / "seeds.json").read_text()) | {"data": index["data"]}
+    for s in SEEDS:
+        a = torch.load(folder / f"seed-{s}" / "checkpoints" / "best.pt", weights_only=True)["model"]
+        b = torch.load(runs / f"seed-{s}" / "checkpoints" / "best.pt", weights_only=True)["model"]
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    md = (out / "report.md").read_text()
+    assert "Over pretraining seeds" in md and "STARS-He (3 pretraining x 2 label seeds)" in md
+    stamp = {p: p.stat().st_mtime_ns for p in folder.rglob("*.pt")}
+    assert main(["evaluate", "--experiment", str(f), "--out", str(out), "--force", "--no-progress"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in folder.rglob("*.pt")} == stamp  # nothing trained again
+    assert (out / "results.csv").read_bytes() == (tmp_path / "rep" / "results.csv").read_bytes()
+
+
+def test_an_interrupted_seed_folder_resumes_where_it_stopped(seeded, tmp_path):
+    """A seed run that never started (here: removed) is trained on the next call; the finished
+    ones stay as they were."""
+    d, store, runs = seeded
+    f = _experiment(tmp_path, store, '[[pretrain]]\nname = "he"\nconfig = "tiny-he"\nepochs = 1\nseeds = [0, 1]\n')
+    out = tmp_path / "rep"
+    assert main(["evaluate", "--experiment", str(f), "--out", str(out), "--no-progress"]) == 0
+    folder = tmp_path / "rep-runs" / "he"
+    kept = (folder / "seed-0" / "checkpoints" / "best.pt").stat().st_mtime_ns
+    shutil.rmtree(folder / "seed-1")
+    assert main(["evaluate", "--experiment", str(f), "--out", str(out), "--force", "--no-progress"]) == 0
+    assert (folder / "seed-0" / "checkpoints" / "best.pt").stat().st_mtime_ns == kept
+    a = torch.load(folder / "seed-1" / "checkpoints" / "best.pt", weights_only=True)["model"]
+    b = torch.load(runs / "seed-1" / "checkpoints" / "best.pt", weights_only=True)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("body, match", [
+    ('[[pretrain]]\nname = "he"\nseed = 0\nseeds = 2\n', "seed or seeds"),
+    ('[[pretrain]]\nname = "he"\nseeds = 0\n', "seeds must be a count"),
+    ('[[pretrain]]\nname = "he"\nseeds = [1, 1]\n', "given twice"),
+    ('[[pretrain]]\nname = "he"\nseed_count = 2\n', "seed_count"),
+    ('[[pretrain]]\nname = "he"\noverrides = 3\n', "overrides must be a table"),
+    ('[[pretrain]]\nname = "he"\noverrides = { objectiv = "paper" }\n', "objectiv"),
+    ('[[pretrain]]\nname = "he"\nconfig = "cpu-hx"\n', "cpu-hx"),
+    ('[[pretrain]]\nname = "a/b"\n', "folder name"),
+    ('[[pretrain]]\nname = "he"\n[[pretrain]]\nname = "he"\n', "more than once"),
+])
+def test_bad_pretrain_entries_are_one_line_errors(tmp_path, capsys, body, match):
+    from evaluation.experiment import load_experiment
+    from stars.errors import UserError
+
+    store = write_toy_store(tmp_path / "toy.h5", num=8)
+    f = _experiment(tmp_path, store, body)
+    with pytest.raises(UserError, match=match):
+        load_experiment(f)
+    assert main(["evaluate", "--experiment", str(f), "--out", str(tmp_path / "rep"), "--no-progress"]) != 0
+    err = capsys.readouterr().err
+    assert "[[pretrain]]" in err and str(f) in err and "Traceback" not in err
