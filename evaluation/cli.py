@@ -198,9 +198,10 @@ def evaluate(exp, out: Path, command: str, progress: bool = True, title: str | N
                     # runs stay as they are, the others resume from their last epoch
                     pretrain_seeds(data, config, rd, seeds, epochs=p.get("epochs"), progress=progress,
                                    overrides=p.get("overrides"), resume=(rd / SEEDS).exists())
-                elif not (rd / "checkpoints" / "best.pt").exists():
+                else:  # a run with a finished epoch continues (a finished run trains no more)
                     pretrain(data, config, rd, seed=int(p.get("seed", 0)), epochs=p.get("epochs"),
-                             progress=progress, overrides=p.get("overrides"))
+                             progress=progress, overrides=p.get("overrides"),
+                             resume=(rd / "checkpoints" / "last.pt").exists())
                 if str(rd) not in exp.runs:
                     exp.runs.append(str(rd))
         res = run_experiment(exp, out_dir=scratch, progress=progress, threads=n_threads)

@@ -252,3 +252,15 @@ def test_bad_pretrain_entries_are_one_line_errors(tmp_path, capsys, body, match)
     assert main(["evaluate", "--experiment", str(f), "--out", str(tmp_path / "rep"), "--no-progress"]) != 0
     err = capsys.readouterr().err
     assert "[[pretrain]]" in err and str(f) in err and "Traceback" not in err
+
+
+def test_a_single_run_entry_continues_instead_of_being_reused_half_trained(tmp_path):
+    """A `[[pretrain]]` run from an earlier call keeps its epochs and trains on to the entry's
+    `epochs`; called again unchanged it trains nothing."""
+    store = write_toy_store(tmp_path / "toy.h5", num=40)
+    out = tmp_path / "rep"
+    folder = tmp_path / "rep-runs" / "he"
+    for epochs, want in ((1, 1), (2, 2), (2, 2)):
+        f = _experiment(tmp_path, store, f'[[pretrain]]\nname = "he"\nconfig = "tiny-he"\nepochs = {epochs}\n')
+        assert main(["evaluate", "--experiment", str(f), "--out", str(out), "--force", "--no-progress"]) == 0
+        assert len((folder / "metrics.jsonl").read_text().splitlines()) == want
