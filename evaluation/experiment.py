@@ -199,6 +199,12 @@ def check_pretrain_entry(p, i: int, where: str) -> str:
         pretrain_seed_list(p, f"{what} ({name})")
     elif "seed" in p and (isinstance(p["seed"], bool) or not isinstance(p["seed"], int) or p["seed"] < 0):
         raise UserError(f"{what} ({name}): seed must be a whole number >= 0, got {p['seed']!r}")
+    ep = p.get("epochs")
+    if ep is not None and (isinstance(ep, bool) or not isinstance(ep, int) or ep < 1):
+        raise UserError(f"{what} ({name}): epochs must be a whole number >= 1, got {ep!r}")
+    data = p.get("data", [])
+    if not isinstance(data, list) or not all(isinstance(x, str) for x in data):
+        raise UserError(f"{what} ({name}): data must be a list of store paths, got {data!r}")
     if not isinstance(p.get("overrides", {}), dict):
         raise UserError(f"{what} ({name}): overrides must be a table of config fields, got {p['overrides']!r}")
     from stars.config import get_config
@@ -249,7 +255,8 @@ def load_experiment(path) -> Experiment:
     d["runs"] = [rel(p) for p in d.get("runs", [])]
     d["autoencoder_pool"] = [rel(p) for p in d.get("autoencoder_pool", [])]
     for p in d.get("pretrain", []):
-        p["data"] = [rel(x) for x in p.get("data", [])]
+        if isinstance(p, dict) and isinstance(p.get("data"), list):  # anything else: validate names it
+            p["data"] = [rel(x) if isinstance(x, str) else x for x in p["data"]]
     return Experiment.from_dict(d, where=str(path))
 
 

@@ -239,6 +239,8 @@ def test_an_interrupted_seed_folder_resumes_where_it_stopped(seeded, tmp_path):
     ('[[pretrain]]\nname = "he"\noverrides = { objectiv = "paper" }\n', "objectiv"),
     ('[[pretrain]]\nname = "he"\nconfig = "cpu-hx"\n', "cpu-hx"),
     ('[[pretrain]]\nname = "a/b"\n', "folder name"),
+    ('[[pretrain]]\nname = "he"\nepochs = 0\n', "epochs must be"),
+    ('[[pretrain]]\nname = "he"\ndata = "p.h5"\n', "data must be a list"),
     ('[[pretrain]]\nname = "he"\n[[pretrain]]\nname = "he"\n', "more than once"),
 ])
 def test_bad_pretrain_entries_are_one_line_errors(tmp_path, capsys, body, match):
