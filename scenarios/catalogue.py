@@ -47,7 +47,8 @@ _TOP_KEYS = {"name", "description", "reference", "layout", "window", "robot", "p
 _WINDOW_KEYS = {"length", "rate"}
 _ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
 _GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name",
-               "leader", "link", "pause", "yield_to_pedestrian", "same_count"}
+               "leader", "link", "pause", "yield_to_pedestrian", "same_count", "present",
+               "unseen_by_robot"}
 LINKS = ("beside", "behind", "queue")
 """How a linked group's pedestrians move with their leaders (``link`` key; docs/simulator.md,
 "Context families"): ``beside`` keeps the offset it starts at from its leader (a group in
@@ -56,7 +57,7 @@ formation: the leader's sidestep or stop moves it too), ``behind`` keeps a gap b
 the leader, each next one behind the one before it."""
 LINK_CODE = {"beside": 1, "behind": 2, "queue": 2}
 """``EpisodeSpec.link`` codes (0: no leader); a queue is a chain of ``behind`` links."""
-_REGION_KINDS = {"rect", "ring", "robot_relative", "antipode", "offset"}
+_REGION_KINDS = {"rect", "ring", "robot_relative", "antipode", "offset", "near"}
 
 
 def _fail(where: str, key: str, msg: str):
@@ -105,7 +106,11 @@ class Region:
     - ``robot_relative [a0, a1, l0, l1]``: ``a`` metres along the robot's start-to-goal
       direction and ``l`` to its left, from the robot's start (a start behind the robot has a < 0);
     - ``antipode`` (goals only): the start point mirrored through ``center``;
-    - ``offset [dx0, dx1, dy0, dy1]`` (goals only): the start point plus a uniform offset.
+    - ``offset [dx0, dx1, dy0, dy1]`` (goals only): the start point plus a uniform offset;
+    - ``near`` (starts only): one pedestrian by each pedestrian of the group ``group`` (only
+      those whose mode is ``only``, when given), at its start plus ``values`` = ``by [a0, a1,
+      l0, l1]``: ``a`` metres along the robot's start direction and ``l`` to its left (a
+      person paired with another, such as one who steps out in front of it).
     """
 
     kind: str
@@ -113,8 +118,12 @@ class Region:
     center: tuple[float, float] = (0.0, 0.0)
     angles: tuple[float, float] = (-180.0, 180.0)
     """``ring`` only: the range of polar angles (degrees) start points are drawn from."""
+    group: str = ""
+    """``near`` only: the group by whose pedestrians this group's start."""
+    only: str = ""
+    """``near`` only: a mode; ``""``: by every pedestrian of ``group``."""
 
-    def sample(self, rng: np.random.Generator, start=None, robot_start=None, robot_dir=None):
+    def sample(self, rng: np.random.Generator, start=None, robot_start=None, robot_dir=None, anchor=None):
         v = self.values
         if self.kind == "rect":
             return np.array([rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])])
@@ -129,6 +138,9 @@ class Region:
             return 2 * np.array(self.center) - start
         if self.kind == "offset":
             return start + np.array([rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])])
+        if self.kind == "near":  # anchor: the start of the pedestrian it is placed by
+            a, lat = rng.uniform(v[0], v[1]), rng.uniform(v[2], v[3])
+            return anchor + a * robot_dir + lat * np.array([-robot_dir[1], robot_dir[0]])
         raise AssertionError(self.kind)
 
     def centre(self, start_centre=None, robot_start=None, robot_dir=None) -> np.ndarray | None:
@@ -162,14 +174,33 @@ def _region(where, key, d, goal: bool) -> Region:
     if not isinstance(d, dict) or len(d) == 0:
         _fail(where, key, "expected a table such as { rect = [x0, x1, y0, y1] }")
     kinds = set(d) & _REGION_KINDS
-    extra = set(d) - _REGION_KINDS - {"center", "angles"}
+    extra = set(d) - _REGION_KINDS - {"center", "angles", "by", "only"}
     if extra:
-        _fail(where, f"{key}.{sorted(extra)[0]}", f"unknown key (allowed: {', '.join(sorted(_REGION_KINDS | {'center', 'angles'}))})")
+        _fail(where, f"{key}.{sorted(extra)[0]}",
+              f"unknown key (allowed: {', '.join(sorted(_REGION_KINDS | {'center', 'angles', 'by', 'only'}))})")
     if len(kinds) != 1:
         _fail(where, key, f"give exactly one of {sorted(_REGION_KINDS)}, got {sorted(kinds)}")
     kind = kinds.pop()
     if kind in ("antipode", "offset") and not goal:
         _fail(where, f"{key}.{kind}", "only a goal can be placed relative to its start")
+    for part in ("by", "only"):
+        if part in d and kind != "near":
+            _fail(where, f"{key}.{part}", "only a near start has it")
+    if kind == "near":
+        if goal:
+            _fail(where, f"{key}.near", "only a start can be placed by another group's pedestrians")
+        if not isinstance(d["near"], str) or not d["near"]:
+            _fail(where, f"{key}.near", f"expected a group's name, got {d['near']!r}")
+        if "by" not in d:
+            _fail(where, f"{key}.by", "missing (a near start needs by = [a0, a1, l0, l1])")
+        by = d["by"]
+        if not isinstance(by, list) or len(by) != 4:
+            _fail(where, f"{key}.by", f"expected [a0, a1, l0, l1], got {by!r}")
+        only = d.get("only", "")
+        if "only" in d and only not in ACTIONS:
+            _fail(where, f"{key}.only", f"expected one of {', '.join(ACTIONS)}, got {only!r}")
+        return Region("near", _range(where, f"{key}.by", by[:2]) + _range(where, f"{key}.by", by[2:]),
+                      group=d["near"], only=only)
     center = (0.0, 0.0)
     if "center" in d:
         c = d["center"]
@@ -245,12 +276,20 @@ class GroupSpec:
     group stops once, for a reason other than the robot, with this chance, at a time drawn from
     ``at`` (postponed while the robot is near), for ``seconds``; ``None``: never."""
     yield_to_pedestrian: tuple[str, float] | None = None
-    """``(group, share)``: this share of the group's yielding pedestrians give way to the first
-    pedestrian of ``group`` instead of the robot, when that group has one (yield toward a
+    """``(group, share)``: this share of the group's yielding pedestrians give way to a
+    pedestrian of ``group`` instead of the robot: the one placed by it, when ``group`` starts
+    ``near`` this group, else ``group``'s first, when the group has one there (yield toward a
     person: not_consider toward the robot)."""
     same_count: str = ""
     """Context: the name of a group whose drawn count this group takes (``count`` left out):
     pedestrians present together, e.g. a pair walking either side of the robot."""
+    unseen_by_robot: bool = False
+    """Context: the robot's planner leaves these pedestrians out of its avoidance (bodies still
+    collide): a person its perception misses, so that the robot's own path does not tell
+    whether that person is there."""
+    present: float = 1.0
+    """Context: the share of episodes in which the group is there at all; every group with a
+    share below 1 shares one draw per episode (so such groups appear together); 1: no draw."""
 
 
 @dataclass(frozen=True)
@@ -279,7 +318,8 @@ class Family:
     def has_context(self) -> bool:
         """Does a group link pedestrians to leaders, or give them pauses or pedestrian yield
         targets (a context family, docs/simulator.md; its windows carry pair labels)?"""
-        return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None for g in self.groups)
+        return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None or g.unseen_by_robot
+                   for g in self.groups)
 
     @property
     def modes(self) -> tuple[str, ...]:
@@ -362,19 +402,37 @@ class Family:
             for k, g in enumerate(self.groups):
                 if g.same_count:
                     counts[k] = counts[self.group_index(g.same_count)]
+        there = [True] * len(self.groups)
+        # one draw: such groups appear together (a forced total keeps every group)
+        if num_pedestrians is None and any(g.present < 1.0 for g in self.groups):
+            u = rng.random()
+            there = [u < g.present for g in self.groups]
+            counts = [c if t else 0 for c, t in zip(counts, there, strict=True)]
         pos, goal, speed, radius, delay, modes, vias = [r_start], [r_goal], [rng.uniform(*r.speed)], [ROBOT_RADIUS], [0.0], [-1], [r.via]
         group_of = [-1]
-        for gi, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
+        first_of, placed_by = [], [-1]  # each group's first index in pos; near starts' partners
+        for gi, g in enumerate(self.groups):
+            first_of.append(len(pos))
+            partners = []
+            if g.start.kind == "near":  # one by each (qualifying) pedestrian of its group
+                h = self.group_index(g.start.group)
+                partners = [first_of[h] + k for k in range(counts[h])
+                            if not g.start.only or modes[first_of[h] + k] == ACTIONS.index(g.start.only)]
+                counts[gi] = (min(counts[gi], len(partners)) if num_pedestrians is not None
+                              else len(partners) if there[gi] else 0)
+            c = counts[gi]
             names = [m for m in ACTIONS if g.modes.get(m, 0) > 0]
             w = np.array([g.modes[m] * (1.0 if mode_weights is None else mode_weights.get(m, 0.0))
                           for m in names])
             if w.sum() <= 0:
                 w = np.array([g.modes[m] for m in names])
-            for _ in range(c):
+            for k in range(c):
                 rad = rng.uniform(*PED_RADIUS)
+                anchor = pos[partners[k]] if partners else None
+                placed_by.append(partners[k] if partners else -1)
                 # rejection sampling keeps start points apart (contacts at t=0 would kick bodies)
                 for _try in range(30):
-                    p = g.start.sample(rng, robot_start=r_start, robot_dir=r_dir)
+                    p = g.start.sample(rng, robot_start=r_start, robot_dir=r_dir, anchor=anchor)
                     gap = np.linalg.norm(np.array(pos) - p, axis=1) - np.array(radius) - rad
                     if gap.min() > 0.15 and self.layout.inside(p, rad):
                         break
@@ -400,8 +458,8 @@ class Family:
         is_robot = np.arange(n) == 0
         style = {k: float(rng.uniform(*getattr(r, k))) for k in ("clearance", "hesitation", "jerkiness")}
         modes = np.array(modes, np.int64)
-        context = (self._context(rng, counts, modes, np.array(pos, float)) if self.has_context
-                   else dict(modes=modes, leader=None, link=None, yield_target=None, pause=None))
+        context = (self._context(rng, counts, modes, np.array(pos, float), np.array(placed_by)) if self.has_context
+                   else dict(modes=modes, leader=None, link=None, yield_target=None, pause=None, unseen=None))
         return EpisodeSpec(
             family=self.name, layout=self.layout.name, walls=self.layout.walls.copy(),
             pos=np.array(pos, float), waypoints=waypoints, speed=np.array(speed, float),
@@ -411,15 +469,16 @@ class Family:
             delay=np.array(delay, float), modes=context["modes"],
             group=np.array(group_of, np.int64), style=style,
             leader=context["leader"], link=context["link"], yield_target=context["yield_target"],
-            pause=context["pause"],
+            pause=context["pause"], unseen=context["unseen"],
             focus=-1 if focus is None else ACTIONS.index(focus),
             noise_seed=int(rng.integers(2**63 - 1)), window=self.window, rate=self.rate,
         )
 
     def _context(self, rng: np.random.Generator, counts: list[int], modes: np.ndarray,
-                 pos: np.ndarray) -> dict:
+                 pos: np.ndarray, placed_by: np.ndarray) -> dict:
         """Leaders, links, non-robot pauses and yields toward a pedestrian of one episode
-        (``pos``: the start positions, which order a queue).
+        (``pos``: the start positions, which order a queue; ``placed_by``: the pedestrian a
+        ``near`` start was placed by, -1 for others).
 
         Draws from ``rng`` only for groups with a ``pause`` or ``yield_to_pedestrian`` key (so
         families without them sample exactly as before). Linked pedestrians' modes become
@@ -428,10 +487,12 @@ class Family:
         n = len(modes)
         leader, link = np.full(n, -1, np.int64), np.zeros(n, np.int64)
         target, pause = np.zeros(n, np.int64), np.full((n, 2), np.nan)
+        unseen = np.zeros(n, bool)
         first = 1 + np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
         nc, yd = ACTIONS.index("not_consider"), ACTIONS.index("yield")
         for k, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
             idx = first[k] + np.arange(c)
+            unseen[idx] = g.unseen_by_robot
             if g.leader and c:
                 if g.leader == "first":
                     heads, members = idx[:1], idx[1:]
@@ -454,7 +515,13 @@ class Family:
             if g.yield_to_pedestrian is not None and len(yielding):
                 lk = self.group_index(g.yield_to_pedestrian[0])
                 hit = rng.random(len(yielding)) < g.yield_to_pedestrian[1]
-                if counts[lk]:  # without that person they give way to the robot
+                tg = self.groups[lk]
+                if tg.start.kind == "near" and tg.start.group == g.name:  # the one placed by it
+                    own_p = np.full(n, 0, np.int64)
+                    ps = first[lk] + np.arange(counts[lk])
+                    own_p[placed_by[ps]] = ps
+                    target[yielding[hit]] = own_p[yielding[hit]]
+                elif counts[lk]:  # without that person they give way to the robot
                     target[yielding[hit]] = first[lk]
             free = own[modes[own] == nc]
             if g.pause is not None and len(free):
@@ -463,7 +530,8 @@ class Family:
                 hit = u[:, 0] < chance
                 pause[free[hit], 0] = (a0 + (a1 - a0) * u[:, 1])[hit]
                 pause[free[hit], 1] = (s0 + (s1 - s0) * u[:, 2])[hit]
-        return {"modes": modes, "leader": leader, "link": link, "yield_target": target, "pause": pause}
+        return {"modes": modes, "leader": leader, "link": link, "yield_target": target, "pause": pause,
+                "unseen": unseen}
 
 
 @dataclass
@@ -505,15 +573,18 @@ class EpisodeSpec:
     """``[N]`` whom a yield-mode pedestrian gives way to: 0 the robot, ``j >= 1`` pedestrian ``j``."""
     pause: np.ndarray | None = None
     """``[N, 2]`` (earliest start s, seconds) of a stop not caused by the robot; NaN: none."""
+    unseen: np.ndarray | None = None
+    """``[N]`` bool: the robot's planner leaves this pedestrian out (``unseen_by_robot``)."""
 
     def context(self) -> dict[str, np.ndarray]:
-        """``leader, link, yield_target, pause`` with their defaults filled in (no context)."""
+        """``leader, link, yield_target, pause, unseen`` with their defaults filled in (no context)."""
         n = self.num_agents
         return {"leader": np.full(n, -1, np.int64) if self.leader is None else np.asarray(self.leader, np.int64),
                 "link": np.zeros(n, np.int64) if self.link is None else np.asarray(self.link, np.int64),
                 "yield_target": (np.zeros(n, np.int64) if self.yield_target is None
                                  else np.asarray(self.yield_target, np.int64)),
-                "pause": np.full((n, 2), np.nan) if self.pause is None else np.asarray(self.pause, float)}
+                "pause": np.full((n, 2), np.nan) if self.pause is None else np.asarray(self.pause, float),
+                "unseen": np.zeros(n, bool) if self.unseen is None else np.asarray(self.unseen, bool)}
 
     @property
     def num_agents(self) -> int:
@@ -545,11 +616,16 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
         _fail(where, f"{key}.same_count", f"expected a group's name, got {same!r}")
     if same and "count" in g:
         _fail(where, f"{key}.count", "give count or same_count, not both")
+    if "start" in g:
+        start = _region(where, f"{key}.start", g["start"], goal=False)
+    near = "start" in g and start.kind == "near"
+    if near and (same or "count" in g):
+        _fail(where, f"{key}.{'same_count' if same else 'count'}",
+              "a group that starts near another has one pedestrian by each of its pedestrians; leave it out")
     for req in ("count", "start", "goal") + (() if led not in ("", "first") else ("modes",)):
-        if req not in g and not (req == "count" and same):
+        if req not in g and not (req == "count" and (same or near)):
             _fail(where, f"{key}.{req}", "missing")
-    count = (0, 0) if same else _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
-    start = _region(where, f"{key}.start", g["start"], goal=False)
+    count = (0, 0) if same or near else _range(where, f"{key}.count", g["count"], 0, 200, integer=True)
     goal = _region(where, f"{key}.goal", g["goal"], goal=True)
     modes = g.get("modes", {"not_consider": 1.0})
     if led not in ("", "first") and modes != {"not_consider": 1.0}:
@@ -610,7 +686,11 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
         if not isinstance(yt.get("group"), str):
             _fail(where, f"{key}.yield_to_pedestrian.group", "expected a group's name")
         ytp = (yt["group"], _number(where, f"{key}.yield_to_pedestrian.share", yt.get("share", 1.0), 0.0, 1.0))
-    if not same:  # a same_count group is checked once its count is known (_check_context)
+    present = _number(where, f"{key}.present", g.get("present", 1.0), 0.0, 1.0)
+    unseen = g.get("unseen_by_robot", False)
+    if not isinstance(unseen, bool):
+        _fail(where, f"{key}.unseen_by_robot", f"expected true or false, got {unseen!r}")
+    if not (same or near):  # a same_count group is checked once its count is known (_check_context)
         _check_density(where, key, count[1], start)
     for part, reg in (("start", start), ("goal", goal)):
         pts = reg.corners(robot_start=r_start, robot_dir=r_dir)
@@ -620,7 +700,8 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
                   f"space (point {np.round(bad, 2).tolist()})")
     return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
                      via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")),
-                     leader=led, link=link, pause=pause, yield_to_pedestrian=ytp, same_count=same)
+                     leader=led, link=link, pause=pause, yield_to_pedestrian=ytp, same_count=same,
+                     present=present, unseen_by_robot=unseen)
 
 
 def _check_context(where: str, groups: tuple[GroupSpec, ...]) -> tuple[GroupSpec, ...]:
@@ -630,7 +711,7 @@ def _check_context(where: str, groups: tuple[GroupSpec, ...]) -> tuple[GroupSpec
     for i, g in enumerate(groups):
         for what, ref in (("leader", g.leader), ("yield_to_pedestrian.group",
                                                  g.yield_to_pedestrian[0] if g.yield_to_pedestrian else ""),
-                          ("same_count", g.same_count)):
+                          ("same_count", g.same_count), ("start.near", g.start.group)):
             if not ref or (what == "leader" and ref == "first"):
                 continue
             if names.count(ref) != 1:
@@ -655,6 +736,12 @@ def _check_context(where: str, groups: tuple[GroupSpec, ...]) -> tuple[GroupSpec
                       "another group itself; name a group with a count")
             out[i] = replace(g, count=model.count)
             _check_density(where, f"pedestrians[{i}]", model.count[1], g.start)
+    for i, g in enumerate(groups):
+        if g.start.kind == "near":  # placed by pedestrians already placed: a group listed before
+            k = names.index(g.start.group)
+            if k > i:
+                _fail(where, f"pedestrians[{i}].start.near", f"{g.start.group!r} must be listed before this group")
+            out[i] = replace(g, count=(0, out[k].count[1]) if g.start.only else out[k].count)
     return tuple(out)
 
 

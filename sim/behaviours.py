@@ -160,6 +160,9 @@ class CrowdBehaviour:
         self.yield_target = np.stack([c["yield_target"] for c in ctx])
         self.ped_pause_at = np.stack([c["pause"][:, 0] for c in ctx])
         self.ped_pause_len = np.stack([c["pause"][:, 1] for c in ctx])
+        # pedestrians the robot's planner does not see (unseen_by_robot): [b, n - 1]
+        self._unseen = np.stack([c["unseen"][1:] for c in ctx])
+        self._has_unseen = bool(self._unseen.any())
         self.ped_pause_left = np.zeros((b, n))
         self.ped_paused = np.zeros((b, n), bool)  # the pause began
         self.offset = None  # beside links: the offset from the leader, fixed at the first step
@@ -568,6 +571,8 @@ class CrowdBehaviour:
         if not self._all_on:
             mag = mag * active[:, 1:]
         mag *= nd < 4.0
+        if self._has_unseen:
+            mag = mag * ~self._unseen
         v = v + (mag[..., None] * n_ij).sum(1)
         left = e[:, ::-1] * _LEFT
         right = -left

@@ -1,6 +1,7 @@
-"""Confounders timed like the decider (issue 12, item 6): the ``same_count`` key, and the
-property the context families are built on: a pedestrian that gives way to a person moves like
-one that gives way to the robot, relative to the robot too (docs/labels.md, "Context certificate")."""
+"""Confounders timed like the decider (issue 12, item 6): the ``same_count``, ``present``,
+``near`` start and ``unseen_by_robot`` keys, and the property the context families are built on:
+a pedestrian that gives way to a person moves like one that gives way to the robot, relative to
+the robot too (docs/labels.md, "Context certificate")."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import pytest
 
 from scenarios.catalogue import load_catalogue, parse_family
 from sim.windows import DEFAULT_RATE as RATE
-from sim.windows import simulate_window, to_scenario
+from sim.windows import simulate_batch, simulate_window, to_scenario
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
@@ -70,10 +71,102 @@ def test_bad_same_count_names_the_key(groups, key, words):
     assert f"t.toml: {key}:" in str(e.value) and words in str(e.value)
 
 
+# ----------------------------------------------------------------------------- a start by another's
+
+def test_a_near_group_has_one_pedestrian_by_each_yielder_who_gives_way_to_it():
+    # "p" starts 1 m ahead (along the robot's start direction) and 0.5 m to the left of each
+    # yielding pedestrian of "a", and each of those gives way to its own "p"
+    f = fam(group("a", count=[3, 3], modes={"yield": 1.0, "not_consider": 1.0},
+                  yield_to_pedestrian={"group": "p"}),
+            group("p", count=None, start={"near": "a", "only": "yield", "by": [1.0, 1.0, 0.5, 0.5]},
+                  goal={"offset": [0.0, 0.0, 2.0, 2.0]}))
+    assert f.groups[1].count == (0, 3)  # as many as "a" may have
+    sizes = set()
+    for seed in range(30):
+        spec = f.sample(np.random.default_rng(seed))
+        a, p = np.flatnonzero(spec.group == 0), np.flatnonzero(spec.group == 1)
+        yielders = a[spec.modes[a] == YI]
+        assert len(p) == len(yielders)
+        sizes.add(len(p))
+        d = spec.waypoints[0, 0] - spec.pos[0]
+        d /= np.linalg.norm(d)
+        left = np.array([-d[1], d[0]])
+        assert np.allclose(spec.pos[p], spec.pos[yielders] + d + 0.5 * left)
+        assert spec.yield_target[yielders].tolist() == p.tolist()  # the k-th yielder to the k-th "p"
+        assert (spec.yield_target[a[spec.modes[a] != YI]] == 0).all()
+    assert sizes == {0, 1, 2, 3}
+
+
+def test_groups_with_a_present_share_appear_together():
+    f = fam(group("a", count=[1, 1], present=0.5),
+            group("b", count=[2, 2], present=0.5, start={"rect": [-3.0, 3.0, -6.0, -1.0]}),
+            group("c", count=[1, 1], start={"rect": [-6.0, -4.0, -6.0, 6.0]}))
+    there = []
+    for seed in range(60):
+        g = f.sample(np.random.default_rng(seed)).group
+        na, nb, nc = ((g == k).sum() for k in range(3))
+        assert (na, nb) in ((0, 0), (1, 2)) and nc == 1
+        there.append(na == 1)
+    assert 0.3 <= np.mean(there) <= 0.7
+    # present = 1 draws nothing: the stream is that of a family without the key
+    plain, kept = fam(group("a", count=[1, 2])), fam(group("a", count=[1, 2], present=1.0))
+    for seed in range(5):
+        assert np.array_equal(plain.sample(np.random.default_rng(seed)).pos, kept.sample(np.random.default_rng(seed)).pos)
+
+
+NEAR = {"near": "a", "by": [1.0, 1.0, 0.0, 0.0]}
+
+
+@pytest.mark.parametrize("groups, key, words", [
+    ((group("a"), group("b", count=None, start={"near": "x", "by": [0, 1, 0, 1]})), "pedestrians[1].start.near",
+     "one other group"),
+    ((group("b", count=None, start={"near": "a", "by": [0, 1, 0, 1]}), group("a")), "pedestrians[0].start.near",
+     "listed before"),
+    ((group("a"), group("b", start=NEAR)), "pedestrians[1].count", "leave it out"),
+    ((group("a"), group("b", count=None, start={"near": "a"})), "pedestrians[1].start.by", "missing"),
+    ((group("a"), group("b", count=None, start={"near": "a", "by": [0, 1]})), "pedestrians[1].start.by",
+     "[a0, a1, l0, l1]"),
+    ((group("a"), group("b", count=None, start={**NEAR, "only": "run"})), "pedestrians[1].start.only", "run"),
+    ((group("a", start={"rect": [-3.0, 3.0, 1.0, 6.0], "by": [0, 1, 0, 1]}),), "pedestrians[0].start.by",
+     "only a near start"),
+    ((group("a"), group("b", goal=NEAR)), "pedestrians[1].goal.near", "only a start"),
+    ((group("a", present=1.5),), "pedestrians[0].present", "outside"),
+    ((group("a", unseen_by_robot="yes"),), "pedestrians[0].unseen_by_robot", "true or false"),
+])
+def test_bad_near_present_and_unseen_keys_name_the_key(groups, key, words):
+    with pytest.raises(UserError) as e:
+        fam(*groups)
+    assert f"t.toml: {key}:" in str(e.value) and words in str(e.value)
+
+
+# ----------------------------------------------------------------------------- a robot that does not see
+
+def test_the_robot_does_not_steer_for_an_unseen_pedestrian():
+    """A slow walker 0.9 m beside the robot's line: the robot swerves for it, and drives as if
+    it were not there when it is unseen_by_robot (bodies never touch: 0.9 m > both radii)."""
+    def episode(unseen: bool, far: bool = False):
+        y = 6.0 if far else 0.9
+        f = parse_family({"layout": {"name": "open", "size": 14.0},
+                          "robot": {"start": {"rect": [-6.0, -6.0, 0.0, 0.0]}, "goal": {"rect": [6.0, 6.0, 0.0, 0.0]},
+                                    "speed": [0.8, 0.8]},
+                          "pedestrians": [{"name": "p", "count": [1, 1], "start": {"rect": [-3.5, -3.5, y, y]},
+                                           "goal": {"offset": [0.0, 0.0, 3.0, 3.0]}, "speed": [0.1, 0.1],
+                                           "modes": {"not_consider": 1.0}, "unseen_by_robot": unseen}]},
+                         "t.toml", "t")
+        spec = f.sample(np.random.default_rng(0))
+        assert spec.context()["unseen"].tolist() == [False, unseen]
+        return simulate_batch([spec])[0].tracks[0]
+    seen, unseen, alone = episode(False), episode(True), episode(True, far=True)
+    assert np.abs(seen[:, 1] - alone[:, 1]).max() > 0.05  # it steers away from a person it sees
+    np.testing.assert_allclose(unseen, alone, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- timed like the decider
 
 CAT = load_catalogue()
-DECIDERS = {"group_gives_way": "leader", "group_leader_choice": "north leader", "door_queue": "head"}
+DECIDERS = {"group_gives_way": ("leader",), "group_leader_choice": ("north leader",), "door_queue": ("head",),
+            "crowd_parting": ("front, left", "front, right")}
+FOCUS = {"crowd_parting": "yield"}  # its front row takes three modes: yield-focus windows have enough
 
 
 def _stops(family: str, windows: int):
@@ -82,15 +175,17 @@ def _stops(family: str, windows: int):
     f = CAT[family]
     out = []
     for i in range(windows):
-        ro = simulate_window(f, np.random.default_rng(np.random.SeedSequence([5, i])))
+        ro = simulate_window(f, np.random.default_rng(np.random.SeedSequence([5, i])), focus=FOCUS.get(family))
         sc = to_scenario(ro, f"{family}/{i}", {})
-        a = next(k for k in range(1, len(ro.spec.group)) if f.groups[ro.spec.group[k]].name == DECIDERS[family])
-        if ro.spec.modes[a] != YI:
-            continue
-        xy = sc.tracks[:, :, :2]
-        slow = np.flatnonzero(np.hypot(*np.diff(xy[a], axis=0).T) * RATE < 0.3)
-        d = np.hypot(*(xy[a] - xy[0]).T).min()
-        out.append((int(sc.node_labels["cause"][a]), slow[0], slow[-1], d, np.degrees(sc.tracks[0, :, 2]).mean()))
+        deciders = [k for k in range(1, len(ro.spec.group)) if f.groups[ro.spec.group[k]].name in DECIDERS[family]]
+        assert deciders, family
+        for a in deciders:
+            if ro.spec.modes[a] != YI:
+                continue
+            xy = sc.tracks[:, :, :2]
+            slow = np.flatnonzero(np.hypot(*np.diff(xy[a], axis=0).T) * RATE < 0.3)
+            d = np.hypot(*(xy[a] - xy[0]).T).min()
+            out.append((int(sc.node_labels["cause"][a]), slow[0], slow[-1], d, np.degrees(sc.tracks[0, :, 2]).mean()))
     return np.array(out, float)
 
 

@@ -166,9 +166,10 @@ def test_robot_attributes_layout():
 # the people beside it) and reads as avoiding the robot from motion alone, and those who move
 # with it too. The test holds them to the documented floors, just under the measured values;
 # door_queue, whose floor was 0.55 before its confounder was timed like the robot (2026-12-16),
-# now meets 0.9, and group_leader_choice's floor rose from 0.72.
+# now meets 0.9, and group_leader_choice's floor rose from 0.72; crowd_parting's rose from 0.78
+# when its front row split either side of the robot's path (2026-12-16).
 CONTEXT_FLOORS = {
-    ("crowd_parting", "not_consider"): 0.78, ("group_leader_choice", "not_consider"): 0.77,
+    ("crowd_parting", "not_consider"): 0.85, ("group_leader_choice", "not_consider"): 0.77,
 }
 
 
