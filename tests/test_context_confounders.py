@@ -255,3 +255,34 @@ def test_a_follower_companion_walks_like_one_on_its_own():
     assert abs(w[:, 6].mean() - o[:, 6].mean()) <= 0.06  # the robot's speed (m/s): a walker pushes it from behind
     # and the spread of the companions' own speeds covers the robot's
     assert o[:, 5].min() <= w[:, 5].min() and o[:, 5].max() >= w[:, 5].max()
+
+
+# ----------------------------------------------------------------------------- giving way to a person
+
+def _give_way(lateral: float):
+    """A yielder walking +x and the person placed by it, 2.2 m ahead and ``lateral`` m to its
+    left, who walks +y at 0.3 m/s to a goal 1.2 m on and leaves there; the robot is 8 m away."""
+    f = parse_family({"layout": {"name": "open", "size": 14.0},
+                      "robot": {"start": {"rect": [-6.0, -6.0, -6.0, -6.0]}, "goal": {"rect": [6.0, 6.0, -6.0, -6.0]}},
+                      "pedestrians": [
+                          {"name": "a", "count": [1, 1], "start": {"rect": [-3.0, -3.0, 2.0, 2.0]},
+                           "goal": {"offset": [6.0, 6.0, 0.0, 0.0]}, "speed": [1.0, 1.0], "modes": {"yield": 1.0},
+                           "yield_to_pedestrian": {"group": "p"}},
+                          {"name": "p", "start": {"near": "a", "by": [2.2, 2.2, lateral, lateral]},
+                           "goal": {"offset": [0.0, 0.0, 1.2, 1.2]}, "speed": [0.3, 0.3], "modes": {"not_consider": 1.0},
+                           "focus": False}]},
+                     "t.toml", "t")
+    spec = f.sample(np.random.default_rng(0))
+    assert spec.yield_target.tolist() == [0, 2, 0]
+    ro = simulate_batch([spec])[0]
+    return np.hypot(*np.diff(ro.tracks[1, :, :2], axis=0).T) * RATE, ro.valid[2]
+
+
+def test_a_yielder_waits_for_the_person_until_it_leaves_and_not_for_one_that_has_passed():
+    speed, there = _give_way(-0.4)  # the person is about to cross its way
+    gone = int(np.flatnonzero(there)[-1])  # the person's last step in the scene (at its goal)
+    assert 10 < gone < 30
+    assert (speed[8:gone - 1] < 0.15).all()  # stopped from the reaction on while the person is there
+    assert (speed[gone + 3:] > 0.8).all()  # and walks on once it has left
+    speed, _ = _give_way(1.0)  # 1 m past its way already (more than yield_release): no wait
+    assert speed[2:25].min() > 0.8  # (it reaches its goal 6 m on at about 6 s)
