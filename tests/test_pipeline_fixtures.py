@@ -5,6 +5,7 @@ difference)."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -33,4 +34,11 @@ def test_first_20_losses_equal_the_fixture(outputs):
         return [{k: r[k] for k in ("epoch", "train", "val", "beta", "lr")} for r in rows]
 
     assert len(outputs["losses"]) == 20
-    assert strip(outputs["losses"]) == strip(EXPECTED["losses"])
+    got, want = strip(outputs["losses"]), strip(EXPECTED["losses"])
+    # equal to float32 rounding: the stores are equal byte for byte, but torch's float32 kernels
+    # sum in an order set by the CPU's instruction set (4e-7 apart on an AMD EPYC, 2026-12-16)
+    for g, w in zip(got, want, strict=True):
+        assert (g["epoch"], g["beta"], g["lr"]) == (w["epoch"], w["beta"], w["lr"])
+        for part in ("train", "val"):
+            assert g[part].keys() == w[part].keys()
+            assert all(math.isclose(g[part][k], w[part][k], rel_tol=1e-5) for k in w[part]), (g, w)

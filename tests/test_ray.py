@@ -49,8 +49,9 @@ def test_serial_shards_give_the_local_bytes(tmp_path, shards, kw):
 
 def test_agree_only_with_shards_that_keep_nothing(tmp_path):
     # one window per shard: some shards keep none under --agree-only (not an error for the run)
-    # the whole catalogue with the families' own robots: 2 of 10 disagree
-    kw = dict(count=10, seed=0, agree_only=True, progress=False, robot_style="family")
+    # the whole catalogue with the families' own robots: 3 of 10 disagree with seed 2 (seed 0
+    # had 2 until crowd_parting changed, 2026-12-16)
+    kw = dict(count=10, seed=2, agree_only=True, progress=False, robot_style="family")
     res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "local.h5", **kw))
     dropped = res.summary.dropped
     assert dropped > 0
