@@ -47,7 +47,9 @@ from evaluation.results import Results
 from evaluation.subsets import DEFAULT_FRACTIONS, check_fractions
 from evaluation.tasks import LabelTable, Task, default_tasks, parse_task
 from stars.compat import check_compatible
+from stars.config import get_config
 from stars.errors import UserError
+from stars.train.seeds import check_seeds
 
 ABLATIONS = ("robot", "bystander")
 
@@ -207,8 +209,6 @@ def check_pretrain_entry(p, i: int, where: str) -> str:
         raise UserError(f"{what} ({name}): data must be a list of store paths, got {data!r}")
     if not isinstance(p.get("overrides", {}), dict):
         raise UserError(f"{what} ({name}): overrides must be a table of config fields, got {p['overrides']!r}")
-    from stars.config import get_config
-
     try:  # the preset and its overrides, before any long work
         get_config(p.get("config", "cpu-he"), p.get("overrides"))
     except UserError as e:
@@ -218,8 +218,6 @@ def check_pretrain_entry(p, i: int, where: str) -> str:
 
 def pretrain_seed_list(p: dict, what: str = "[[pretrain]]") -> list[int] | None:
     """The seeds of a ``[[pretrain]]`` entry: ``seeds = K`` (0..K-1) or a list; None for one run."""
-    from stars.train.seeds import check_seeds
-
     if "seeds" not in p:
         return None
     k = p["seeds"]
