@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stars.labels import LabelParams, _velocity, label_actions, speed_drop
+from stars.labels import _DEFAULT_PARAMS, LabelParams, _velocity, label_actions, speed_drop
 from stars.pair_labels import FOLLOWS, YIELDS_TO, PairLabelParams, observed_pair_labels
 from stars.vocab import ACTIONS, SAME_GROUP
 
@@ -55,7 +55,7 @@ ADOPTED = tuple(ACTIONS.index(m) for m in ("avoid", "follow", "overtake", "yield
 def slow_steps(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
     """``[N, T] bool``: the agent's speed is below ``yield_speed_ratio`` of the highest speed it
     has reached so far (at least ``yield_min_ref_speed``)."""
-    p = params or LabelParams()
+    p = params or _DEFAULT_PARAMS
     h = max(1, int(round(p.vel_window_s * rate / 2)))
     vel, ok = _velocity(np.asarray(tracks, float)[..., :2], np.asarray(valid, bool), h, rate)
     return speed_drop(np.hypot(vel[..., 0], vel[..., 1]), ok, p.yield_speed_ratio, p.yield_min_ref_speed)[0]
@@ -63,7 +63,7 @@ def slow_steps(tracks: np.ndarray, valid: np.ndarray, rate: float, params: Label
 
 def slowed_down(tracks: np.ndarray, valid: np.ndarray, rate: float, params: LabelParams | None = None) -> np.ndarray:
     """``[N] bool``: :func:`slow_steps` for at least ``yield_min_s`` in all."""
-    p = params or LabelParams()
+    p = params or _DEFAULT_PARAMS
     return slow_steps(tracks, valid, rate, p).sum(1) / rate >= p.yield_min_s - 1e-9
 
 
@@ -118,7 +118,7 @@ def context_actions(tracks: np.ndarray, valid: np.ndarray, robot_index: int, rat
     both = valid & valid[r]
     d = np.hypot(*(xy - xy[r]).transpose(2, 0, 1))
     mean_d = np.where(both.any(1), (d * both).sum(1) / np.maximum(both.sum(1), 1), np.inf)
-    slowed = slow.sum(1) / rate >= (params or LabelParams()).yield_min_s - 1e-9
+    slowed = slow.sum(1) / rate >= (params or _DEFAULT_PARAMS).yield_min_s - 1e-9
     for _ in range(n):
         giver = np.isin(lab, ADOPTED)
         cand = moves_with & giver[None, :] & ((lab == NOT_CONSIDER) & ~person)[:, None]

@@ -37,7 +37,7 @@ specific than a lateral shift (stopping also bends the extrapolated path).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -145,7 +145,8 @@ class LabelParams:
             raise ValueError(f"priority: must be a permutation of {list(RULES)}, got {list(self.priority)}")
         if self.robot_heading not in ("motion", "column"):
             raise ValueError(f"robot_heading: 'motion' or 'column', got {self.robot_heading!r}")
-        for k, v in asdict(self).items():
+        for f in fields(self):
+            k, v = f.name, getattr(self, f.name)
             if k not in ("priority", "robot_heading") and not (v >= 0):
                 raise ValueError(f"LabelParams.{k}: must be a finite number >= 0, got {v}")
 
@@ -543,9 +544,14 @@ class RobotLabelParams:
 
 def check_thresholds(params, skip=()) -> None:
     """Every field of a thresholds dataclass (but ``skip``) is a finite number >= 0 (ValueError)."""
-    for k, v in asdict(params).items():
+    for f in fields(params):  # flat dataclasses: no asdict (it deep-copies every field)
+        k, v = f.name, getattr(params, f.name)
         if k not in skip and not (math.isfinite(v) and v >= 0):
             raise ValueError(f"{type(params).__name__}.{k}: must be a finite number >= 0, got {v}")
+
+
+_DEFAULT_ROBOT_PARAMS = RobotLabelParams()
+"""Shared default robot-label thresholds (frozen; built once, as :data:`_DEFAULT_PARAMS`)."""
 
 
 def _check_goal(goal) -> np.ndarray:
@@ -613,7 +619,7 @@ def robot_metrics(
     robot that turns a corner toward its via point progresses. Values are nan where undefined
     (e.g. no person observed).
     """
-    p = params or RobotLabelParams()
+    p = params or _DEFAULT_ROBOT_PARAMS
     tracks, valid = _check(tracks, valid, robot_index, rate)
     r = robot_index
     dt = 1.0 / rate
@@ -733,7 +739,7 @@ def robot_labels(
     ``noise`` flips each label independently with that probability, drawn from ``rng`` (which is
     then required), to mimic the disagreement of subjective ratings.
     """
-    p = params or RobotLabelParams()
+    p = params or _DEFAULT_ROBOT_PARAMS
     if not 0.0 <= noise <= 1.0:
         raise ValueError(f"noise: must be a probability in [0, 1], got {noise}")
     if noise > 0 and rng is None:

@@ -83,6 +83,10 @@ class PairLabelParams:
             raise ValueError(f"PairLabelParams.group_min_share: must be at most 1, got {self.group_min_share}")
 
 
+_DEFAULT_PAIR_PARAMS = PairLabelParams()
+"""Shared default thresholds (frozen; built once: building one runs the field checks)."""
+
+
 @dataclass
 class _Motion:
     """Per-agent and per-pair quantities shared by the three relations."""
@@ -232,7 +236,7 @@ def same_group(tracks, valid, rate, params: PairLabelParams | None = None) -> np
     """``[N, N] int8``, symmetric: 1 = i and j walk together (close and velocity-coherent for at
     least ``group_min_share`` of their joint steps), 0 otherwise, -1 on the diagonal and for
     pairs seen together less than ``min_joint_s``. Vocabulary :data:`NO_YES`."""
-    p = params or PairLabelParams()
+    p = params or _DEFAULT_PAIR_PARAMS
     return _same_group(_motion(tracks, valid, rate, p), p)[0]
 
 
@@ -240,7 +244,7 @@ def follows(tracks, valid, rate, params: PairLabelParams | None = None) -> np.nd
     """``[N, N] int8``: ``[i, j] = 1`` when i follows j (behind j along j's direction, on j's
     path with a delay, within ``follow_max_dist_m``, for ``follow_min_s``); never 1 both ways;
     -1 as in :func:`same_group`."""
-    p = params or PairLabelParams()
+    p = params or _DEFAULT_PAIR_PARAMS
     return _follows(_motion(tracks, valid, rate, p), p)[0]
 
 
@@ -248,13 +252,13 @@ def yields_to(tracks, valid, rate, params: PairLabelParams | None = None) -> np.
     """``[N, N] int8``: ``[i, j] = 1`` when i slows markedly (below ``yield_speed_ratio`` of its
     speed so far) while j, near and ahead of it, crosses i's intended path; -1 as in
     :func:`same_group`."""
-    p = params or PairLabelParams()
+    p = params or _DEFAULT_PAIR_PARAMS
     return _yields_to(_motion(tracks, valid, rate, p), p)[0]
 
 
 def observed_pair_labels(tracks, valid, rate, params: PairLabelParams | None = None) -> dict[str, np.ndarray]:
     """Every observed pair label, ``{name: [N, N] int8}`` in :data:`PAIR_LABELS` order."""
-    p = params or PairLabelParams()
+    p = params or _DEFAULT_PAIR_PARAMS
     m = _motion(tracks, valid, rate, p)
     out = {SAME_GROUP: _same_group(m, p)[0], FOLLOWS: _follows(m, p)[0], YIELDS_TO: _yields_to(m, p)[0]}
     assert tuple(out) == tuple(PAIR_LABELS)
@@ -265,7 +269,7 @@ def explain_pair_labels(tracks, valid, rate, params: PairLabelParams | None = No
     """The labels and the evidence each rule thresholds, all ``[N, N]``, for calibration:
     ``joint_s`` (seconds seen together), ``group_share``, ``follow_run_s``, ``yield_slow_s``,
     ``yield_crossed``, plus the labels of :func:`observed_pair_labels` under their names."""
-    p = params or PairLabelParams()
+    p = params or _DEFAULT_PAIR_PARAMS
     m = _motion(tracks, valid, rate, p)
     g, share = _same_group(m, p)
     f, run = _follows(m, p)
