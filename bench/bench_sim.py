@@ -236,7 +236,9 @@ def bench_generate(scenarios: str | None, count: int, workers: int, mix: str = "
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=4 * WINDOW_STEPS, help="env steps per run (default 312)")
-    ap.add_argument("--windows", type=int, default=480, help="windows per generation run (default 480)")
+    ap.add_argument("--windows", type=int, default=2048,
+                    help="windows per generation run (default 2048: two full batches of "
+                         "sim.generate.BATCH_WINDOWS, so that 2 workers each get a whole one)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per engine; the best counts")
     ap.add_argument("--sizes", default="3,10,30,100,300", help="pedestrian counts of the scaling table")
     ap.add_argument("--quick", action="store_true", help="fewer steps, windows and repeats (a smoke run)")

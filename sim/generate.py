@@ -57,10 +57,12 @@ __all__ = [  # the window helpers live in sim.windows; importable from here as b
 ]
 
 DEFAULT_COUNT = 1000
-BATCH_WINDOWS = 256
+BATCH_WINDOWS = 1024
 """Windows handed out together; those of one shape among them are simulated in lockstep
 (with several workers, a run of fewer than ``workers x BATCH_WINDOWS`` windows is split evenly
-among them, one batch each)."""
+among them, one batch each). The default mix spreads over about 25 shapes, so larger batches
+pay less per window: 256 / 512 / 1024 gave 82-87 / 97-100 / 108 windows per CPU-second on 960
+windows of the default mix (docs/simulator.md, "Measured")."""
 MAX_WINDOW = 600.0
 """Longest window (s), the scenario files' own cap (``window.length``)."""
 MAX_EPISODE = 3600.0
