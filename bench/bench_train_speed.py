@@ -21,6 +21,7 @@ Options (``stars.config`` fields; docs/model.md, "Training speed"):
 - ``knn8``: the 8 nearest sources per observer plus every robot pair (``edge_knn=8``; a
   different graph);
 - ``exact``: pack + fast-dropout; ``exact+bf16``: and bf16 (the paper's model and graph);
+  ``exact+knn8``: pack + fast-dropout + knn8 (float32: the fastest on a CPU without AMX);
   ``all``: pack + fast-dropout + bf16 + knn8.
 
     .venv/bin/python bench/bench_train_speed.py --configs cpu-ho,cpu-he --sizes 16x40,31x40 --rounds 5
@@ -56,6 +57,7 @@ OPTIONS = {
     "knn8": ({"edge_knn": 8}, False, 8, "other graph"),
     "exact": ({"edge_pack": True, "fast_dropout": True}, False, 0, "same distribution"),
     "exact+bf16": ({"edge_pack": True, "fast_dropout": True}, True, 0, "no"),
+    "exact+knn8": ({"edge_pack": True, "fast_dropout": True, "edge_knn": 8}, False, 8, "other graph"),
     "all": ({"edge_pack": True, "fast_dropout": True, "edge_knn": 8}, True, 8, "no"),
 }
 
