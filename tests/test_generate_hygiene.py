@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from disagreement import seed_with_disagreement
 
 import sim.generate as gen
 from scenarios.catalogue import FAMILIES_DIR, load_catalogue
@@ -88,13 +89,13 @@ def _agreeing_indices(tmp_path, n: int, **kw) -> list[int]:
 
 
 def test_agree_only_returns_exactly_count_first_agreeing_windows(tmp_path):
-    # the whole catalogue: some of its first windows disagree (with seed 1, windows 1 and 5;
-    # with seed 0 the first disagreeing one is window 10 since crowd_parting changed, 2026-12-16)
-    kw = dict(count=10, seed=1, agree_only=True, progress=False)
+    # the whole catalogue, with a seed some of whose first windows disagree
+    seed = seed_with_disagreement(tmp_path / "search", first=10, count=20, min_agreeing=10)
+    kw = dict(count=10, seed=seed, agree_only=True, progress=False)
     res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "one.h5", **kw))
     with Store(res.path) as st:
         kept = [st[i].meta["index"] for i in range(len(st))]
-    first = _agreeing_indices(tmp_path, 20, seed=1)[:10]
+    first = _agreeing_indices(tmp_path, 20, seed=seed)[:10]
     assert len(first) == 10 and kept == first
     assert res.summary.windows == 10 and res.summary.dropped == kept[-1] + 1 - 10 > 0
     assert res.index_range == (0, kept[-1] + 1)

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from disagreement import seed_with_disagreement
 
 import sim.generate as gen
 from sim.executors import SerialExecutor, generate_sharded, split_range
@@ -48,10 +49,10 @@ def test_serial_shards_give_the_local_bytes(tmp_path, shards, kw):
 
 
 def test_agree_only_with_shards_that_keep_nothing(tmp_path):
-    # one window per shard: some shards keep none under --agree-only (not an error for the run)
-    # the whole catalogue with the families' own robots: 3 of 10 disagree with seed 2 (seed 0
-    # had 2 until crowd_parting changed, 2026-12-16)
-    kw = dict(count=10, seed=2, agree_only=True, progress=False, robot_style="family")
+    # one window per shard: some shards keep none under --agree-only (not an error for the run):
+    # the whole catalogue with the families' own robots, with a seed some of whose first 10 disagree
+    seed = seed_with_disagreement(tmp_path / "search", first=10, robot_style="family")
+    kw = dict(count=10, seed=seed, agree_only=True, progress=False, robot_style="family")
     res = gen.generate_store(gen.GenerateConfig(out=tmp_path / "local.h5", **kw))
     dropped = res.summary.dropped
     assert dropped > 0
