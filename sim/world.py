@@ -134,6 +134,7 @@ class World:
         self._legs = np.array([[float(seg[k, j:].sum()) if j < wp0.shape[1] - 1 else 0.0
                                 for j in range(wp0.shape[1])] for k in range(b)])
         self._geom_step = -1
+        self._yaw_lim = ROBOT_YAW_RATE * self.dt
         self._build_spaces()
         self.target = self.waypoints[self._bi, self._ni, self.wp_index]
         self._advance_waypoints()
@@ -213,23 +214,30 @@ class World:
         n, out, vb = self.n, self._out, self._vel_buf
         dv_max = self._dv_max
         vb_agents = vb[:, :n]
-        for _ in range(self.substeps):
-            dv = v_des - self.vel
+        vel = self.vel
+        last = self.substeps - 1
+        for s in range(self.substeps):
+            dv = v_des - vel
             dvn = _norm(dv)
             np.maximum(dvn, 1e-12, out=dvn)
             np.divide(dv_max, dvn, out=dvn)
             dv *= np.minimum(dvn, 1.0, out=dvn)[..., None]
-            np.add(self.vel, dv, out=vb_agents)
+            np.add(vel, dv, out=vb_agents)
             if self._direct is not None and self._stepped:
                 self._step_direct(out)
             else:
                 self._step_public(out)
+            # between substeps only the velocities are needed (read before ``out`` is written
+            # again); the state keeps arrays of its own
             if self._all_active:
-                self.pos = out[..., :2].copy()
-                self.vel = out[..., 2:].copy()
+                vel = out[..., 2:] if s < last else out[..., 2:].copy()
             else:
-                self.pos = np.where(self.active[..., None], out[..., :2], self.pos)
-                self.vel = np.where(self.active[..., None], out[..., 2:], 0.0)
+                vel = np.where(self.active[..., None], out[..., 2:], 0.0)
+        if self._all_active:
+            self.pos = out[..., :2].copy()
+        else:
+            self.pos = np.where(self.active[..., None], out[..., :2], self.pos)
+        self.vel = vel
 
     def _step_direct(self, out: np.ndarray):
         """One physics step of every space through pymunk's C functions (what
@@ -273,11 +281,16 @@ class World:
 
     def builtin_actions(self) -> np.ndarray:
         """``[B, N, 2]`` the built-in policies' desired velocities for the current state."""
-        noise = np.empty((self.b, self.n, 2))
-        uniform = np.empty((self.b, self.n))
-        for k, rng in enumerate(self._noise):  # one fixed-shape draw per episode and step
-            noise[k] = rng.standard_normal((self.n, 2))
-            uniform[k] = rng.random(self.n)
+        if self.b == 1:  # the same draws as below, without the copies
+            rng = self._noise[0]
+            noise = rng.standard_normal((1, self.n, 2))
+            uniform = rng.random((1, self.n))
+        else:
+            noise = np.empty((self.b, self.n, 2))
+            uniform = np.empty((self.b, self.n))
+            for k, rng in enumerate(self._noise):  # one fixed-shape draw per episode and step
+                noise[k] = rng.standard_normal((self.n, 2))
+                uniform[k] = rng.random(self.n)
         self.behaviour.t = self.t
         return self.behaviour.act(self.pos, self.vel, self.heading, self.target, self.active,
                                   noise, uniform, self._final_arg, self.geometry())
@@ -285,12 +298,15 @@ class World:
     def advance(self, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control period with desired velocities ``[B, N, 2]``; returns the robots'
         rewards ``[B]`` and whether each robot was in contact ``[B]``."""
-        v_des = np.minimum(np.maximum(np.asarray(v_des, float), -ACTION_BOUND), ACTION_BOUND)
+        v_des = np.maximum(np.asarray(v_des, float), -ACTION_BOUND)  # a new array: the caller's is kept
+        np.minimum(v_des, ACTION_BOUND, out=v_des)
         bad = np.isnan(v_des)
-        if bad.any():
+        if np.count_nonzero(bad):
             v_des[bad] = 0.0
         speed = _norm(v_des)
-        v_des *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-9))[..., None]
+        np.maximum(speed, 1e-9, out=speed)
+        np.divide(self.max_speed, speed, out=speed)
+        v_des *= np.minimum(speed, 1.0, out=speed)[..., None]
         if self._pending:
             # appear delayed agents (their bodies collide from now on)
             appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
@@ -308,11 +324,18 @@ class World:
         # heading follows the direction of travel; standing or jostled agents keep theirs, and
         # the robot turns at most ROBOT_YAW_RATE (a base does not spin when pushed)
         moving = sp > HEADING_MIN_SPEED
-        want = np.where(moving, np.arctan2(self.vel[..., 1], self.vel[..., 0]), self.heading)
-        turn = (want - self.heading + np.pi) % (2 * np.pi) - np.pi
-        lim = ROBOT_YAW_RATE * self.dt
+        turn = np.where(moving, np.arctan2(self.vel[..., 1], self.vel[..., 0]), self.heading)
+        turn -= self.heading  # in place below: (want - heading + pi) % 2 pi - pi
+        turn += np.pi
+        np.remainder(turn, 2 * np.pi, out=turn)
+        turn -= np.pi
+        lim = self._yaw_lim
         turn[:, 0] = np.minimum(np.maximum(turn[:, 0], -lim), lim)
-        self.heading = (self.heading + turn + np.pi) % (2 * np.pi) - np.pi
+        heading = self.heading + turn  # a new array: earlier headings handed out stay as they were
+        heading += np.pi
+        np.remainder(heading, 2 * np.pi, out=heading)
+        heading -= np.pi
+        self.heading = heading
         self._advance_waypoints()
         if self.leave_at_goal:
             # a pedestrian that reaches its goal leaves the scene (people do not stand at their
@@ -320,7 +343,7 @@ class World:
             at_goal = (self.wp_index == self._last_wp) & (_norm(self.waypoints[:, :, -1] - self.pos) < GOAL_LEAVE)
             leave = at_goal & self.active
             leave[:, 0] = False
-            if leave.any():
+            if np.count_nonzero(leave):
                 for k, i in np.argwhere(leave):
                     self.shapes[k][i].filter = _NO_CONTACT
                 self.gone |= leave
@@ -335,14 +358,14 @@ class World:
         for _ in range(last):  # at most V - 1 advances per step; V is tiny
             wp = self.target
             near = _norm(wp - self.pos) < self.params.waypoint_reach
-            if not near.any():  # most steps: no one is at a via point
+            if not np.count_nonzero(near):  # most steps: no one is at a via point
                 break
             nxt = self.waypoints[self._bi, self._ni, np.minimum(self.wp_index + 1, last)]
             # a via point counts as passed once the agent is near it and past it along the next
             # leg (so an agent pushed back through a door aims at the door again, not the wall)
             past = ((self.pos - wp) * (nxt - wp)).sum(-1) > 0
             reach = near & past & (self.wp_index < last)
-            if not reach.any():
+            if not np.count_nonzero(reach):
                 break
             self.wp_index = self.wp_index + reach
             self.target = self.waypoints[self._bi, self._ni, self.wp_index]
@@ -350,12 +373,13 @@ class World:
         if changed or self.steps == 0:
             self._final = self.wp_index == last
             # every agent on its last leg: the behaviours need no per-agent choice
-            self._final_arg = None if self._final.all() else self._final
+            self._final_arg = None if np.count_nonzero(self._final) == self._final.size else self._final
+            # the robot's route beyond its current via point (changes only with wp_index)
+            self._legs_now = self._legs[self._bi[:, 0], self.wp_index[:, 0]]
 
     def _path_left(self) -> np.ndarray:
-        j = self.wp_index[:, 0]
-        d = self.waypoints[self._bi[:, 0], 0, j] - self.pos[:, 0]
-        return np.sqrt(_dot(d, d)) + self._legs[self._bi[:, 0], j]
+        d = self.target[:, 0] - self.pos[:, 0]  # target[:, 0]: the robot's current waypoint
+        return np.sqrt(_dot(d, d)) + self._legs_now
 
     def _reward(self) -> tuple[np.ndarray, np.ndarray]:
         """The robots' rewards: progress along the route (m) - 1 per contact - 0.1 x the
@@ -376,7 +400,12 @@ class World:
             contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < CONTACT_GAP
         intrusion = gap / PERSONAL_SPACE
         np.subtract(1.0, intrusion, out=intrusion)
-        intrusion = np.add.reduce(np.clip(intrusion, 0.0, 1.0, out=intrusion), -1)
+        # np.clip's values, without its Python wrapper
+        np.minimum(np.maximum(intrusion, 0.0, out=intrusion), 1.0, out=intrusion)
+        intrusion = np.add.reduce(intrusion, -1)
         reached = ~self.goal_reached & (left < 0.3)
         self.goal_reached |= reached
-        return progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached, contact
+        progress -= contact  # 1 per contact (the bool counts as 1.0)
+        progress -= 0.1 * intrusion
+        progress += 5.0 * reached
+        return progress, contact
