@@ -148,6 +148,12 @@ class CrowdBehaviour:
         self._ped_jerk = self._jerk_gain * p.ped_noise
         self._robot_jerk = (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None]
         self._hesitate_p = self.hesitation * self.dt  # a hesitation's start chance per step
+        self._any_hesitation = bool((self._hesitate_p > 0).any())
+        self._hesitating = False  # some hesitate_left may be > 0
+        self._any_triggered = False  # some avoid pedestrian's triggered is set
+        # views of per-episode constants the robot's planner reads every step
+        self._speed0, self._r0, self._r1 = self.speed[:, :1], self.radius[:, :1], self.radius[:, 1:]
+        self._clear_col = self.clearance[:, None]
         r0 = self.radius[:, :1]
         self._follow_gap = p.follow_gap + self.radius + r0
         self._over_ahead = p.overtake_ahead + self.radius + r0
@@ -257,21 +263,37 @@ class CrowdBehaviour:
             mask &= active[:, :, None] & active[:, None, :]
         inv = np.maximum(nd, 1e-9)
         n0, n1 = pairs.ox / inv, pairs.oy / inv
-        gap = nd - self._r_row - self._r_col
-        mag = p.agent_strength * np.exp(-np.maximum(gap, 0.0) / p.agent_range)
+        # in place, the same operations in the same order (a sign moved onto a divisor or
+        # into a subtraction is exact): strength * exp(-max(gap, 0) / range)
+        mag = nd - self._r_row
+        mag -= self._r_col
+        np.maximum(mag, 0.0, out=mag)
+        mag /= -p.agent_range
+        np.exp(mag, out=mag)
+        mag *= p.agent_strength
         h0, h1 = heading[:, None, :, 0], heading[:, None, :, 1]
-        cos_phi = -(n0 * h0 + n1 * h1)
-        w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
+        cos_phi = n0 * h0
+        cos_phi += n1 * h1
+        np.negative(cos_phi, out=cos_phi)
+        w = 1 + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
+        w *= 1 - p.anisotropy
+        w /= 2
+        w += p.anisotropy
         if robot_gain is not None:
             mag[:, 0, :] *= robot_gain
-        mag = np.where(mask, mag * w, 0.0)
+        mag *= w
+        mag = np.where(mask, mag, 0.0)
         f = np.empty((self.b, self.n, 2))
-        f[..., 0] = (mag * n0).sum(1)  # neighbour rows in order
-        f[..., 1] = (mag * n1).sum(1)
+        n0 *= mag
+        f[..., 0] = n0.sum(1)  # neighbour rows in order
+        n1 *= mag
+        f[..., 1] = n1.sum(1)
         # this sum runs along contiguous [i, j] rows: numpy's pairwise sum, as it always did
-        side = p.pass_right * np.ascontiguousarray((mag * np.maximum(cos_phi, 0)).transpose(0, 2, 1)).sum(-1)
+        np.maximum(cos_phi, 0, out=cos_phi)
+        side = np.multiply(mag.transpose(0, 2, 1), cos_phi.transpose(0, 2, 1), order="C").sum(-1)
+        side *= p.pass_right
         f[..., 0] += side * heading[..., 1]
-        f[..., 1] += side * -heading[..., 0]
+        f[..., 1] -= side * heading[..., 0]
         return f
 
     def _social_sparse(self, pairs, heading, active, ignore_robot, robot_gain):
@@ -325,18 +347,19 @@ class CrowdBehaviour:
         commands and state are untouched by it either way).
         """
         p = self.p
-        self._all_on = bool(active.all())  # most steps: every agent is in the scene
+        self._all_on = np.count_nonzero(active) == active.size  # most steps: every agent is in the scene
         rp, rv = pos[:, 0], vel[:, 0]
         r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
         # swerve does not redefine "behind" and "ahead"
         moving = r_speed > 0.15
-        if moving.all():
+        if np.count_nonzero(moving) == moving.size:
             now = rv / r_speed[:, None]
-        else:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                now = np.where(moving[:, None], rv / r_speed[:, None],
-                               np.stack([np.cos(heading[:, 0]), np.sin(heading[:, 0])], -1))
+        else:  # a standing robot: its heading; the division only where it moves
+            now = np.empty_like(rv)
+            np.cos(heading[:, 0], out=now[:, 0])
+            np.sin(heading[:, 0], out=now[:, 1])
+            np.divide(rv, r_speed[:, None], out=now, where=moving[:, None])
         if self.robot_dir is None:
             self.robot_dir = now
         else:
@@ -356,26 +379,28 @@ class CrowdBehaviour:
             self.lat0 = np.where(np.isnan(self.lat0), lat, self.lat0)
             self._lat0_missing = bool(np.isnan(self.lat0).any())
         robot_on = active[:, :1]
+        # the agents in the scene with the robot (all of them on most steps)
+        on_r = active if self._all_on else active & robot_on
 
         v, v0, f_wall, goal = self._walker(pos, vel, target, active, None, self._gain, final, geom)
         v_link_social = v - v0 if self._has_link else None  # linked pedestrians' social terms
         v[:, 0] = self._robot(pos, vel, active, noise, uniform, goal, f_wall,
                               pairs.nd[:, 0, 1:] if pairs.dense else None)
         if self._has[AVOID]:
-            v = self._avoid(v, pos, target, active & robot_on, rp, rh, rn, along, lat, dist)
+            v = self._avoid(v, pos, target, on_r, rp, rh, rn, along, lat, dist)
         if self._has[YIELD]:
             if self._has_ped_yield:  # some give way to a pedestrian: its position and heading
                 along_y, dist_y, on_y = self._yield_geometry(pos, vel, active, along, dist, robot_on)
                 v = self._yield(v, active & on_y, along_y, dist_y)
             else:
-                v = self._yield(v, active & robot_on, along, dist)
+                v = self._yield(v, on_r, along, dist)
         if self._has[FOLLOW] or self._has[OVERTAKE]:
             # the social terms from other pedestrians and walls (the walker minus its goal term)
             v_social = v - v0
             if self._has[FOLLOW]:
-                v = self._follow(v, v_social, pos, active & robot_on, rp, rv, rh, dist)
+                v = self._follow(v, v_social, pos, on_r, rp, rv, rh, dist)
             if self._has[OVERTAKE]:
-                v = self._overtake(v, v_social, active & robot_on, rh, rn, r_speed, along, lat)
+                v = self._overtake(v, v_social, on_r, rh, rn, r_speed, along, lat)
 
         if self._has_pause:
             v = self._pause(v, active, dist, along)
@@ -386,7 +411,10 @@ class CrowdBehaviour:
         # pedestrians' own small correlated noise
         self.jerk[:, 1:] = p.jerk_memory * self.jerk[:, 1:] + self._ped_jerk * noise[:, 1:]
         v[:, 1:] += self.jerk[:, 1:]
-        v = _clip_norm(v, self.max_speed)
+        s = _norm(v)  # _clip_norm(v, max_speed), in place
+        np.maximum(s, 1e-9, out=s)
+        np.divide(self.max_speed, s, out=s)
+        v *= np.minimum(s, 1.0, out=s)[..., None]
         return v if self._all_on else np.where(active[..., None], v, 0.0)
 
     def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
@@ -394,18 +422,22 @@ class CrowdBehaviour:
         p = self.p
         sel = self._mode[AVOID] & active
         near = dist < p.avoid_trigger
-        if not (sel & (near | self.triggered)).any():
+        if not np.count_nonzero(sel & (near | self.triggered) if self._any_triggered else sel & near):
             return v  # no one can trigger now, no one has: nothing below would change
         in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
         trig = sel & in_path & near & (self.t >= p.reaction_time)
+        if not self._any_triggered:
+            if not np.count_nonzero(trig):
+                return v  # no one triggers now, no one has: below, nothing changes (acted += 0)
+            self._any_triggered = True
         new = trig & (self.side == 0)
-        any_new = bool(new.any())
+        any_new = bool(np.count_nonzero(new))
         if any_new:
             self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
         self.triggered |= trig
         act_av = sel & self.triggered & (along > -1.0)
         self.acted += act_av * self.dt
-        any_act = bool(act_av.any())
+        any_act = bool(np.count_nonzero(act_av))
         if not (any_new or any_act):
             return v
         rn_, rh_ = rn[:, None, :], rh[:, None, :]
@@ -425,7 +457,7 @@ class CrowdBehaviour:
         v_side = v + (self.side * push)[..., None] * rn_
         out = np.where((act_av & ~self.crossing)[..., None], v_side, v)
         behind_on = act_av & self.crossing & (along > -0.3)
-        if not behind_on.any():
+        if not np.count_nonzero(behind_on):
             return out
         # a crosser does not cut in front of the robot to get behind it: it steps off the path
         # to its own side at its own speed, walks back along the path's edge and crosses
@@ -460,11 +492,11 @@ class CrowdBehaviour:
         p = self.p
         clear = (dist > p.pause_clear) | (along < -p.yield_release)
         start = self._pausable & ~self.ped_paused & active & (self.t >= self.ped_pause_at) & clear
-        if start.any():
+        if np.count_nonzero(start):
             self.ped_paused |= start
             self.ped_pause_left = np.where(start, self.ped_pause_len, self.ped_pause_left)
         on = self.ped_pause_left > 0
-        if not on.any():
+        if not np.count_nonzero(on):
             return v
         self.ped_pause_left = np.where(on, self.ped_pause_left - self.dt, self.ped_pause_left)
         return np.where(on[..., None], v * p.yield_speed, v)
@@ -493,7 +525,7 @@ class CrowdBehaviour:
         """yield: slow to a near stop while the robot approaches and passes."""
         p = self.p
         sel = self._mode[YIELD] & active & ~self.yield_done
-        if not sel.any():
+        if not np.count_nonzero(sel):
             return v
         trig = sel & (dist < p.yield_trigger) & (along > -p.yield_release) & (self.t >= p.reaction_time)
         holding = sel & (self.yield_time > 0) & (along > -p.yield_release)
@@ -553,7 +585,7 @@ class CrowdBehaviour:
             phi = np.where(since >= 0, self.weave * np.sin(self.weave_omega * since), 0.0)
             e_w = np.cos(phi)[:, None] * e + np.sin(phi)[:, None] * (e[:, ::-1] * _LEFT)
             e = np.where(self._weaving[:, None], e_w, e)
-        v = e * self.speed[:, :1] * goal[2][:, :1]
+        v = e * self._speed0 * goal[2][:, :1]
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
         ahead = pos + vel * p.robot_horizon
@@ -563,22 +595,36 @@ class CrowdBehaviour:
             nd_now = _norm(d_now)
         d = np.where((_norm(d_pred) < nd_now)[..., None], d_pred, d_now)
         nd = _norm(d)
-        gap = nd - self.radius[:, 1:] - self.radius[:, :1] - self.clearance[:, None]
         n_ij = d / np.maximum(nd, 1e-9)[..., None]
-        cos_phi = -_bmv(n_ij, e)
-        w = p.anisotropy + (1 - p.anisotropy) * (1 + cos_phi) / 2
-        mag = p.robot_strength * np.exp(-np.maximum(gap, 0.0) / p.robot_range) * w
+        cos_phi = _bmv(n_ij, e)
+        np.negative(cos_phi, out=cos_phi)
+        w = 1 + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
+        w *= 1 - p.anisotropy
+        w /= 2
+        w += p.anisotropy
+        # in place, the same operations in the same order (a sign moved onto a divisor is
+        # exact): strength * exp(-max(gap, 0) / range) * w
+        mag = nd - self._r1
+        mag -= self._r0
+        mag -= self._clear_col
+        np.maximum(mag, 0.0, out=mag)
+        mag /= -p.robot_range
+        np.exp(mag, out=mag)
+        mag *= p.robot_strength
+        mag *= w
         if not self._all_on:
-            mag = mag * active[:, 1:]
+            mag *= active[:, 1:]
         mag *= nd < 4.0
         if self._has_unseen:
-            mag = mag * ~self._unseen
-        v = v + (mag[..., None] * n_ij).sum(1)
+            mag *= ~self._unseen
+        v += (mag[..., None] * n_ij).sum(1)
         left = e[:, ::-1] * _LEFT
-        right = -left
-        v = v + (p.pass_right * (mag * np.maximum(cos_phi, 0)).sum(-1))[:, None] * right
+        np.maximum(cos_phi, 0, out=cos_phi)
+        cos_phi *= mag
+        # x * -left added is x * left subtracted (exactly): a push to the right
+        v -= (p.pass_right * cos_phi.sum(-1))[:, None] * left
         if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
-            v = v + f_wall[:, 0]
+            v += f_wall[:, 0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
         # more than robot_max_turn off the goal bearing (a planner's heading limit)
         fwd = _bdot(v, e)
@@ -589,14 +635,22 @@ class CrowdBehaviour:
         v = ahead_fwd[:, None] * e + side[:, None] * left
         self.jerk[:, 0] = p.jerk_memory * self.jerk[:, 0] + self._robot_jerk * noise[:, 0]
         v = v + self.jerk[:, 0]
-        # hesitation: a short stop now and then
-        stopped = self.hesitate_left > 0
-        if stopped.any():
-            self.hesitate_left = np.where(stopped, self.hesitate_left - self.dt, self.hesitate_left)
-            v = np.where(stopped[:, None], v * 0.0, v)
-        start = ~stopped & (uniform[:, 0] < self._hesitate_p)
-        if start.any():
+        # hesitation: a short stop now and then (no one stopped: nothing to count down; no
+        # hesitation chance: uniform < 0 never starts one)
+        start = None
+        if self._hesitating:
+            stopped = self.hesitate_left > 0
+            if np.count_nonzero(stopped):
+                self.hesitate_left = np.where(stopped, self.hesitate_left - self.dt, self.hesitate_left)
+                v = np.where(stopped[:, None], v * 0.0, v)
+                start = ~stopped & (uniform[:, 0] < self._hesitate_p)
+            else:
+                self._hesitating = False
+        if start is None and self._any_hesitation:
+            start = uniform[:, 0] < self._hesitate_p
+        if start is not None and np.count_nonzero(start):
             self.hesitate_left = np.where(start, p.hesitation_time, self.hesitate_left)
+            self._hesitating = True
         if self._any_pause:  # the planned stop: stand still, then move on
             paused = self._pausing & (self.t >= self.pause_at - 1e-9) & (self.t < self.pause_at + self.pause - 1e-9)
             v = np.where(paused[:, None], 0.0, v)
