@@ -182,9 +182,9 @@ class CrowdEnv(ParallelEnv):
         obs_const = np.zeros((n, self.obs_dim))
         obs_const[:, 4] = np.asarray(spec.speed)
         obs_const[:, 5] = self.radius
-        kk = min(self.k, n - 1)
+        kk = self._kk = min(self.k, n - 1)
         obs_const[:, 11:6 + 6 * kk:6] = 1.0  # a neighbour slot's "present" (cleared when empty)
-        mm = min(self.m, self.world.walls.shape[1])
+        mm = self._mm = min(self.m, self.world.walls.shape[1])
         obs_const[:, 6 + 6 * self.k + 2:6 + 6 * self.k + 3 * mm:3] = 1.0  # a wall slot's
         self._obs_const = obs_const
         self.agents = list(self.possible_agents)
@@ -248,7 +248,8 @@ class CrowdEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
         r, contact = self.world.advance(np.asarray(v_des, float)[None])
-        self._log_render()
+        if self.render_mode == "rerun":
+            self._log_render()
         return float(r[0]), bool(contact[0])
 
     # -- observations and state --------------------------------------------------------------
@@ -266,8 +267,7 @@ class CrowdEnv(ParallelEnv):
         pos, vel, active = world.pos[0], world.vel[0], world.active[0]
         geom = world.geometry()
         pairs = geom.pairs
-        kk = min(k, n - 1)
-        mm = min(self.m, 0 if geom.wn is None else geom.wn.shape[1])
+        kk, mm = self._kk, self._mm
         # every vector an agent sees, in the world frame: goal, own velocity, neighbours'
         # offsets and relative velocities, closest wall points; then one rotation into its frame
         vec = np.empty((n, 2 + 2 * kk + mm, 2))
@@ -284,15 +284,17 @@ class CrowdEnv(ParallelEnv):
                 present = ok[self._rows[:, None], idx]
             else:
                 idx, present = k_nearest(pos, active, kk, OBS_RANGE)
-            np.subtract(pos[idx], pos[:, None, :], out=vec[:, 2:2 + kk])
-            np.subtract(vel[idx], vel[:, None, :], out=vec[:, 2 + kk:2 + 2 * kk])
+            # take: pos[idx]'s values, without fancy indexing's overhead
+            np.subtract(pos.take(idx, 0), pos[:, None, :], out=vec[:, 2:2 + kk])
+            np.subtract(vel.take(idx, 0), vel[:, None, :], out=vec[:, 2 + kk:2 + 2 * kk])
         if mm > 0:
-            wn = geom.wn[0]
+            wn = geom.wn[0]  # [W, N], C-contiguous like wx and wy
             widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
-            cols = self._rows[None, :]
-            near = (wn[widx, cols] < OBS_RANGE).T
-            np.negative(geom.wx[0][widx, cols].T, out=vec[:, 2 + 2 * kk:, 0])  # closest point minus agent
-            np.negative(geom.wy[0][widx, cols].T, out=vec[:, 2 + 2 * kk:, 1])
+            widx *= n  # flat indices into [W, N]: wn[widx, cols] is wn.ravel()[widx * N + cols]
+            widx += self._rows
+            near = (wn.reshape(-1).take(widx) < OBS_RANGE).T
+            np.negative(geom.wx[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 0])  # closest point minus agent
+            np.negative(geom.wy[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 1])
         heading = world.heading[0]
         rot_t = np.empty((n, 2, 2))  # transposed rotation by -heading: v_body = v @ rot_t
         c, s = np.cos(heading, out=rot_t[:, 0, 0]), np.sin(heading, out=rot_t[:, 1, 0])
