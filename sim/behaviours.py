@@ -221,7 +221,10 @@ class CrowdBehaviour:
             slow = np.where(final, slow, 1.0)
         v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
-        heading = np.where((sp > 0.2)[..., None], vel / np.maximum(sp, 1e-9)[..., None], e)
+        moving = sp > 0.2
+        heading = vel / np.maximum(sp, 1e-9)[..., None]
+        if np.count_nonzero(moving) != moving.size:  # standing agents: their goal direction
+            heading = np.where(moving[..., None], heading, e)
         pairs = geom.pairs
         if ignore_robot is None:
             pair_ok_t, ignore_robot = self._pair_ok_t, self._ignore
@@ -409,8 +412,10 @@ class CrowdBehaviour:
 
         self.t += self.dt
         # pedestrians' own small correlated noise
-        self.jerk[:, 1:] = p.jerk_memory * self.jerk[:, 1:] + self._ped_jerk * noise[:, 1:]
-        v[:, 1:] += self.jerk[:, 1:]
+        jerk = self.jerk[:, 1:]  # in place: jerk_memory * jerk + ped_jerk * noise
+        jerk *= p.jerk_memory
+        jerk += self._ped_jerk * noise[:, 1:]
+        v[:, 1:] += jerk
         s = _norm(v)  # _clip_norm(v, max_speed), in place
         np.maximum(s, 1e-9, out=s)
         np.divide(self.max_speed, s, out=s)
@@ -633,8 +638,10 @@ class CrowdBehaviour:
         lim = self._tan_turn * ahead_fwd
         side = np.minimum(np.maximum(side, -lim), lim)
         v = ahead_fwd[:, None] * e + side[:, None] * left
-        self.jerk[:, 0] = p.jerk_memory * self.jerk[:, 0] + self._robot_jerk * noise[:, 0]
-        v = v + self.jerk[:, 0]
+        jerk = self.jerk[:, 0]  # in place: jerk_memory * jerk + robot_jerk * noise
+        jerk *= p.jerk_memory
+        jerk += self._robot_jerk * noise[:, 0]
+        v += jerk
         # hesitation: a short stop now and then (no one stopped: nothing to count down; no
         # hesitation chance: uniform < 0 never starts one)
         start = None
