@@ -31,6 +31,9 @@ step whatever the modes, so a counterfactual that switches one mode keeps every 
 
 from __future__ import annotations
 
+from dataclasses import fields
+from types import SimpleNamespace
+
 import numpy as np
 
 from sim.context import BESIDE
@@ -43,6 +46,16 @@ AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
 __all__ = ["BehaviourParams", "CrowdBehaviour"]
 _LEFT = np.array([-1.0, 1.0])
 """``v[::-1] * _LEFT`` is ``v`` turned 90 degrees left (exactly: a swap and a sign)."""
+
+
+def _c(x: float) -> np.ndarray:
+    """``x`` as a 0-d float64 array: in arithmetic with float64 arrays the same value and result
+    as the Python float, at about 0.6x the call's cost (NumPy's weak-scalar promotion of a Python
+    float costs ~0.25 us per operation, which adds up over a step's hundreds of small ones)."""
+    return np.array(x, np.float64)
+
+
+_ZERO, _ONE, _TWO, _EPS = _c(0.0), _c(1.0), _c(2.0), _c(1e-9)
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -144,8 +157,20 @@ class CrowdBehaviour:
         self._pair_ok_t = pair_ok_t
         self._a_dir = min(1.0, self.dt / p.robot_heading_tau)
         self._tan_turn = np.tan(p.robot_max_turn)
+        # the float parameters as 0-d arrays (:func:`_c`) for the per-step arithmetic, and a few
+        # expressions of them, evaluated as the code did (1 - a, -range: exact sign moves)
+        q = self._q = SimpleNamespace(**{f.name: _c(getattr(p, f.name)) for f in fields(p)
+                                         if type(getattr(p, f.name)) is float})
+        q.one_minus_aniso = _c(1 - p.anisotropy)
+        q.neg_agent_range, q.neg_robot_range, q.neg_wall_range = (
+            _c(-p.agent_range), _c(-p.robot_range), _c(-p.wall_range))
+        q.a_dir, q.one_minus_a_dir = _c(self._a_dir), _c(1 - self._a_dir)
+        q.tan_turn, q.dt = _c(self._tan_turn), _c(self.dt)
+        q.moving_robot, q.moving_agent, q.wall_reach, q.robot_reach = _c(0.15), _c(0.2), _c(1.5), _c(4.0)
+        q.in_path_back, q.avoid_back = _c(-0.5), _c(-1.0)
         self._jerk_gain = np.sqrt(1 - p.jerk_memory**2)
         self._ped_jerk = self._jerk_gain * p.ped_noise
+        q.ped_jerk = _c(self._ped_jerk)
         self._robot_jerk = (self._jerk_gain * self.jerkiness * self.speed[:, 0])[:, None]
         self._hesitate_p = self.hesitation * self.dt  # a hesitation's start chance per step
         self._any_hesitation = bool((self._hesitate_p > 0).any())
@@ -212,17 +237,18 @@ class CrowdBehaviour:
     def _walker(self, pos, vel, target, active, ignore_robot, robot_gain, final, geom):
         """``(v, v0, f_wall, (e, dist, slow))``: the command, its goal term, its wall term and
         the goal direction, distance and arrival slow-down it was built from."""
-        p = self.p
+        q = self._q
         tg = target - pos
         dist = _norm(tg)
-        e = tg / np.maximum(dist, 1e-9)[..., None]
-        slow = np.minimum(1.0, dist / p.arrive)
+        e = tg / np.maximum(dist, _EPS)[..., None]
+        slow = dist / q.arrive
+        np.minimum(slow, _ONE, out=slow)
         if final is not None:  # None: every agent is on its last leg
-            slow = np.where(final, slow, 1.0)
+            slow = np.where(final, slow, _ONE)
         v0 = e * (self.speed * slow)[..., None]
         sp = _norm(vel)
-        moving = sp > 0.2
-        heading = vel / np.maximum(sp, 1e-9)[..., None]
+        moving = sp > q.moving_agent
+        heading = vel / np.maximum(sp, _EPS)[..., None]
         if np.count_nonzero(moving) != moving.size:  # standing agents: their goal direction
             heading = np.where(moving[..., None], heading, e)
         pairs = geom.pairs
@@ -239,13 +265,12 @@ class CrowdBehaviour:
         if geom.wn is not None:
             wn = geom.wn
             wm = wn - self._r_row  # in place below: wall_strength * exp(-max(., 0) / range)
-            np.maximum(wm, 0.0, out=wm)
-            np.negative(wm, out=wm)
-            wm /= p.wall_range
+            np.maximum(wm, _ZERO, out=wm)
+            wm /= q.neg_wall_range
             np.exp(wm, out=wm)
-            wm *= p.wall_strength
-            wm *= wn < 1.5
-            inv = np.maximum(wn, 1e-9)
+            wm *= q.wall_strength
+            wm *= wn < q.wall_reach
+            inv = np.maximum(wn, _EPS)
             f_wall = np.empty((self.b, self.n, 2))
             fx = wm * geom.wx
             fx /= inv
@@ -258,43 +283,43 @@ class CrowdBehaviour:
 
     def _social_dense(self, pairs, heading, active, pair_ok_t, robot_gain):
         """Agent repulsion over all pairs, laid out ``[b, j, i]`` (neighbour rows, agent columns)."""
-        p = self.p
+        q = self._q
         nd = pairs.nd
-        mask = nd < p.agent_cutoff
+        mask = nd < q.agent_cutoff
         mask &= pair_ok_t
         if not self._all_on:
             mask &= active[:, :, None] & active[:, None, :]
-        inv = np.maximum(nd, 1e-9)
+        inv = np.maximum(nd, _EPS)
         n0, n1 = pairs.ox / inv, pairs.oy / inv
         # in place, the same operations in the same order (a sign moved onto a divisor or
         # into a subtraction is exact): strength * exp(-max(gap, 0) / range)
         mag = nd - self._r_row
         mag -= self._r_col
-        np.maximum(mag, 0.0, out=mag)
-        mag /= -p.agent_range
+        np.maximum(mag, _ZERO, out=mag)
+        mag /= q.neg_agent_range
         np.exp(mag, out=mag)
-        mag *= p.agent_strength
+        mag *= q.agent_strength
         h0, h1 = heading[:, None, :, 0], heading[:, None, :, 1]
         cos_phi = n0 * h0
         cos_phi += n1 * h1
         np.negative(cos_phi, out=cos_phi)
-        w = 1 + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
-        w *= 1 - p.anisotropy
-        w /= 2
-        w += p.anisotropy
+        w = _ONE + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
+        w *= q.one_minus_aniso
+        w /= _TWO
+        w += q.anisotropy
         if robot_gain is not None:
             mag[:, 0, :] *= robot_gain
         mag *= w
-        mag = np.where(mask, mag, 0.0)
+        mag = np.where(mask, mag, _ZERO)
         f = np.empty((self.b, self.n, 2))
         n0 *= mag
         f[..., 0] = n0.sum(1)  # neighbour rows in order
         n1 *= mag
         f[..., 1] = n1.sum(1)
         # this sum runs along contiguous [i, j] rows: numpy's pairwise sum, as it always did
-        np.maximum(cos_phi, 0, out=cos_phi)
+        np.maximum(cos_phi, _ZERO, out=cos_phi)
         side = np.multiply(mag.transpose(0, 2, 1), cos_phi.transpose(0, 2, 1), order="C").sum(-1)
-        side *= p.pass_right
+        side *= q.pass_right
         f[..., 0] += side * heading[..., 1]
         f[..., 1] -= side * heading[..., 0]
         return f
@@ -349,13 +374,13 @@ class CrowdBehaviour:
         Each mode's controller runs only when some pedestrian has that mode (the others'
         commands and state are untouched by it either way).
         """
-        p = self.p
+        q = self._q
         self._all_on = np.count_nonzero(active) == active.size  # most steps: every agent is in the scene
         rp, rv = pos[:, 0], vel[:, 0]
         r_speed = np.sqrt(_bdot(rv, rv))
         # pedestrians read the robot's heading as a smoothed direction of travel, so a brief
         # swerve does not redefine "behind" and "ahead"
-        moving = r_speed > 0.15
+        moving = r_speed > q.moving_robot
         if np.count_nonzero(moving) == moving.size:
             now = rv / r_speed[:, None]
         else:  # a standing robot: its heading; the division only where it moves
@@ -366,9 +391,9 @@ class CrowdBehaviour:
         if self.robot_dir is None:
             self.robot_dir = now
         else:
-            a = self._a_dir
-            d = (1 - a) * self.robot_dir + a * now
-            self.robot_dir = d / np.maximum(np.sqrt(_bdot(d, d)), 1e-9)[:, None]
+            d = q.one_minus_a_dir * self.robot_dir  # (1 - a) * robot_dir + a * now
+            d += q.a_dir * now
+            self.robot_dir = d / np.maximum(np.sqrt(_bdot(d, d)), _EPS)[:, None]
         rh = self.robot_dir
         rn = rh[:, ::-1] * _LEFT  # (-y, x): the left normal
         rel = pos - rp[:, None, :]
@@ -413,35 +438,40 @@ class CrowdBehaviour:
         self.t += self.dt
         # pedestrians' own small correlated noise
         jerk = self.jerk[:, 1:]  # in place: jerk_memory * jerk + ped_jerk * noise
-        jerk *= p.jerk_memory
-        jerk += self._ped_jerk * noise[:, 1:]
+        jerk *= q.jerk_memory
+        jerk += q.ped_jerk * noise[:, 1:]
         v[:, 1:] += jerk
         s = _norm(v)  # _clip_norm(v, max_speed), in place
-        np.maximum(s, 1e-9, out=s)
+        np.maximum(s, _EPS, out=s)
         np.divide(self.max_speed, s, out=s)
-        v *= np.minimum(s, 1.0, out=s)[..., None]
-        return v if self._all_on else np.where(active[..., None], v, 0.0)
+        v *= np.minimum(s, _ONE, out=s)[..., None]
+        return v if self._all_on else np.where(active[..., None], v, _ZERO)
 
     def _avoid(self, v, pos, target, active, rp, rh, rn, along, lat, dist):
         """avoid: step out of the robot's look-ahead corridor."""
-        p = self.p
+        p, q = self.p, self._q
         sel = self._mode[AVOID] & active
-        near = dist < p.avoid_trigger
+        near = dist < q.avoid_trigger
         if not np.count_nonzero(sel & (near | self.triggered) if self._any_triggered else sel & near):
             return v  # no one can trigger now, no one has: nothing below would change
-        in_path = (along > -0.5) & (along < p.avoid_lookahead) & (np.abs(lat) < p.avoid_corridor)
-        trig = sel & in_path & near & (self.t >= p.reaction_time)
+        in_path = along > q.in_path_back
+        in_path &= along < q.avoid_lookahead
+        in_path &= np.abs(lat) < q.avoid_corridor
+        trig = sel & in_path
+        trig &= near
+        if self.t < p.reaction_time:
+            trig[:] = False
         if not self._any_triggered:
             if not np.count_nonzero(trig):
                 return v  # no one triggers now, no one has: below, nothing changes (acted += 0)
             self._any_triggered = True
-        new = trig & (self.side == 0)
+        new = trig & (self.side == _ZERO)
         any_new = bool(np.count_nonzero(new))
         if any_new:
             self.side = np.where(new, np.where(lat >= 0, 1.0, -1.0), self.side)
         self.triggered |= trig
-        act_av = sel & self.triggered & (along > -1.0)
-        self.acted += act_av * self.dt
+        act_av = sel & self.triggered & (along > q.avoid_back)
+        self.acted += act_av * q.dt
         any_act = bool(np.count_nonzero(act_av))
         if not (any_new or any_act):
             return v
@@ -590,56 +620,58 @@ class CrowdBehaviour:
             phi = np.where(since >= 0, self.weave * np.sin(self.weave_omega * since), 0.0)
             e_w = np.cos(phi)[:, None] * e + np.sin(phi)[:, None] * (e[:, ::-1] * _LEFT)
             e = np.where(self._weaving[:, None], e_w, e)
+        q = self._q
         v = e * self._speed0 * goal[2][:, :1]
         # anticipate: each pedestrian repels from where it is or from where it will be in
         # robot_horizon seconds, whichever is closer to the robot then
-        ahead = pos + vel * p.robot_horizon
+        ahead = vel * q.robot_horizon
+        ahead += pos
         d_now = pos[:, :1] - pos[:, 1:]
         d_pred = ahead[:, :1] - ahead[:, 1:]
         if nd_now is None:
             nd_now = _norm(d_now)
         d = np.where((_norm(d_pred) < nd_now)[..., None], d_pred, d_now)
         nd = _norm(d)
-        n_ij = d / np.maximum(nd, 1e-9)[..., None]
+        n_ij = d / np.maximum(nd, _EPS)[..., None]
         cos_phi = _bmv(n_ij, e)
         np.negative(cos_phi, out=cos_phi)
-        w = 1 + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
-        w *= 1 - p.anisotropy
-        w /= 2
-        w += p.anisotropy
+        w = _ONE + cos_phi  # anisotropy + (1 - anisotropy) * (1 + cos_phi) / 2
+        w *= q.one_minus_aniso
+        w /= _TWO
+        w += q.anisotropy
         # in place, the same operations in the same order (a sign moved onto a divisor is
         # exact): strength * exp(-max(gap, 0) / range) * w
         mag = nd - self._r1
         mag -= self._r0
         mag -= self._clear_col
-        np.maximum(mag, 0.0, out=mag)
-        mag /= -p.robot_range
+        np.maximum(mag, _ZERO, out=mag)
+        mag /= q.neg_robot_range
         np.exp(mag, out=mag)
-        mag *= p.robot_strength
+        mag *= q.robot_strength
         mag *= w
         if not self._all_on:
             mag *= active[:, 1:]
-        mag *= nd < 4.0
+        mag *= nd < q.robot_reach
         if self._has_unseen:
             mag *= ~self._unseen
         v += (mag[..., None] * n_ij).sum(1)
         left = e[:, ::-1] * _LEFT
-        np.maximum(cos_phi, 0, out=cos_phi)
+        np.maximum(cos_phi, _ZERO, out=cos_phi)
         cos_phi *= mag
         # x * -left added is x * left subtracted (exactly): a push to the right
-        v -= (p.pass_right * cos_phi.sum(-1))[:, None] * left
+        v -= (q.pass_right * cos_phi.sum(-1))[:, None] * left
         if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
             v += f_wall[:, 0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
         # more than robot_max_turn off the goal bearing (a planner's heading limit)
         fwd = _bdot(v, e)
         side = _bdot(v, left)
-        ahead_fwd = np.maximum(fwd, 0.0)
-        lim = self._tan_turn * ahead_fwd
+        ahead_fwd = np.maximum(fwd, _ZERO)
+        lim = q.tan_turn * ahead_fwd
         side = np.minimum(np.maximum(side, -lim), lim)
         v = ahead_fwd[:, None] * e + side[:, None] * left
         jerk = self.jerk[:, 0]  # in place: jerk_memory * jerk + robot_jerk * noise
-        jerk *= p.jerk_memory
+        jerk *= q.jerk_memory
         jerk += self._robot_jerk * noise[:, 0]
         v += jerk
         # hesitation: a short stop now and then (no one stopped: nothing to count down; no

@@ -43,6 +43,7 @@ from stars.vocab import ACTIONS
 
 OBS_RANGE = 10.0
 """Observed relative positions are clipped to +- this (m); farther agents are absent."""
+_RANGE, _INF = np.array(OBS_RANGE), np.array(np.inf)  # 0-d: cheaper than Python floats (sim.behaviours._c)
 VEL_BOUND = 5.0
 STATE_BOUND = 100.0
 
@@ -276,11 +277,11 @@ class CrowdEnv(ParallelEnv):
         if kk > 0:
             if pairs.dense:
                 nd = pairs.nd[0]
-                ok = nd < OBS_RANGE
+                ok = nd < _RANGE
                 ok &= self._not_self
                 if not world._all_active:
                     ok &= active[None, :]
-                idx = np.argsort(np.where(ok, nd, np.inf), axis=1, kind="stable")[:, :kk]
+                idx = np.argsort(np.where(ok, nd, _INF), axis=1, kind="stable")[:, :kk]
                 present = ok[self._rows[:, None], idx]
             else:
                 idx, present = k_nearest(pos, active, kk, OBS_RANGE)
@@ -292,7 +293,7 @@ class CrowdEnv(ParallelEnv):
             widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
             widx *= n  # flat indices into [W, N]: wn[widx, cols] is wn.ravel()[widx * N + cols]
             widx += self._rows
-            near = (wn.reshape(-1).take(widx) < OBS_RANGE).T
+            near = (wn.reshape(-1).take(widx) < _RANGE).T
             np.negative(geom.wx[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 0])  # closest point minus agent
             np.negative(geom.wy[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 1])
         heading = world.heading[0]

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+_ZERO, _ONE = np.array(0.0), np.array(1.0)  # 0-d: cheaper than Python floats (sim.behaviours._c)
 DENSE_MAX = 48
 """Largest number of agents whose pairs are formed densely (above it: one episode at a time)."""
 
@@ -124,7 +125,7 @@ class Walls:
         and the distance."""
         x, y = pos[:, None, :, 0], pos[:, None, :, 1]
         t = ((x - self.a0) * self.ab0 + (y - self.a1) * self.ab1) / self.l2
-        t = np.minimum(np.maximum(t, 0.0), 1.0)
+        np.minimum(np.maximum(t, _ZERO, out=t), _ONE, out=t)
         wx = x - (self.a0 + t * self.ab0)
         wy = y - (self.a1 + t * self.ab1)
         return wx, wy, np.hypot(wx, wy)

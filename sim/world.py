@@ -25,7 +25,7 @@ import pymunk
 import pymunk.batch
 
 from scenarios.catalogue import PHYSICS_RATE
-from sim.behaviours import BehaviourParams, CrowdBehaviour, _norm
+from sim.behaviours import _EPS, _ONE, _ZERO, BehaviourParams, CrowdBehaviour, _c, _norm
 from sim.geometry import StateGeometry
 
 PHYSICS_DT = 1.0 / PHYSICS_RATE
@@ -40,6 +40,12 @@ HEADING_MIN_SPEED = 0.25
 ROBOT_YAW_RATE = 1.5
 """Largest turn rate (rad/s) of the robot's heading."""
 _NO_CONTACT = pymunk.ShapeFilter(categories=0, mask=0)
+# the constants above and the step's literals as 0-d arrays (sim.behaviours._c: the same values,
+# a cheaper call than with a Python float)
+_BOUND, _NEG_BOUND = _c(ACTION_BOUND), _c(-ACTION_BOUND)
+_CONTACT, _SPACE, _MIN_SPEED = _c(CONTACT_GAP), _c(PERSONAL_SPACE), _c(HEADING_MIN_SPEED)
+_PI, _TWO_PI, _DV_EPS = _c(np.pi), _c(2 * np.pi), _c(1e-12)
+_GOAL_REACHED, _INTRUSION_W, _GOAL_BONUS = _c(0.3), _c(0.1), _c(5.0)
 
 
 def _direct_calls():
@@ -134,7 +140,7 @@ class World:
         self._legs = np.array([[float(seg[k, j:].sum()) if j < wp0.shape[1] - 1 else 0.0
                                 for j in range(wp0.shape[1])] for k in range(b)])
         self._geom_step = -1
-        self._yaw_lim = ROBOT_YAW_RATE * self.dt
+        self._yaw_lim, self._neg_yaw_lim = _c(ROBOT_YAW_RATE * self.dt), _c(-(ROBOT_YAW_RATE * self.dt))
         self._build_spaces()
         self.target = self.waypoints[self._bi, self._ni, self.wp_index]
         self._advance_waypoints()
@@ -219,9 +225,9 @@ class World:
         for s in range(self.substeps):
             dv = v_des - vel
             dvn = _norm(dv)
-            np.maximum(dvn, 1e-12, out=dvn)
+            np.maximum(dvn, _DV_EPS, out=dvn)
             np.divide(dv_max, dvn, out=dvn)
-            dv *= np.minimum(dvn, 1.0, out=dvn)[..., None]
+            dv *= np.minimum(dvn, _ONE, out=dvn)[..., None]
             np.add(vel, dv, out=vb_agents)
             if self._direct is not None and self._stepped:
                 self._step_direct(out)
@@ -298,15 +304,15 @@ class World:
     def advance(self, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control period with desired velocities ``[B, N, 2]``; returns the robots'
         rewards ``[B]`` and whether each robot was in contact ``[B]``."""
-        v_des = np.maximum(np.asarray(v_des, float), -ACTION_BOUND)  # a new array: the caller's is kept
-        np.minimum(v_des, ACTION_BOUND, out=v_des)
+        v_des = np.maximum(np.asarray(v_des, float), _NEG_BOUND)  # a new array: the caller's is kept
+        np.minimum(v_des, _BOUND, out=v_des)
         bad = np.isnan(v_des)
         if np.count_nonzero(bad):
             v_des[bad] = 0.0
         speed = _norm(v_des)
-        np.maximum(speed, 1e-9, out=speed)
+        np.maximum(speed, _EPS, out=speed)
         np.divide(self.max_speed, speed, out=speed)
-        v_des *= np.minimum(speed, 1.0, out=speed)[..., None]
+        v_des *= np.minimum(speed, _ONE, out=speed)[..., None]
         if self._pending:
             # appear delayed agents (their bodies collide from now on)
             appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
@@ -323,18 +329,17 @@ class World:
         sp = _norm(self.vel)
         # heading follows the direction of travel; standing or jostled agents keep theirs, and
         # the robot turns at most ROBOT_YAW_RATE (a base does not spin when pushed)
-        moving = sp > HEADING_MIN_SPEED
+        moving = sp > _MIN_SPEED
         turn = np.where(moving, np.arctan2(self.vel[..., 1], self.vel[..., 0]), self.heading)
         turn -= self.heading  # in place below: (want - heading + pi) % 2 pi - pi
-        turn += np.pi
-        np.remainder(turn, 2 * np.pi, out=turn)
-        turn -= np.pi
-        lim = self._yaw_lim
-        turn[:, 0] = np.minimum(np.maximum(turn[:, 0], -lim), lim)
+        turn += _PI
+        np.remainder(turn, _TWO_PI, out=turn)
+        turn -= _PI
+        turn[:, 0] = np.minimum(np.maximum(turn[:, 0], self._neg_yaw_lim), self._yaw_lim)
         heading = self.heading + turn  # a new array: earlier headings handed out stay as they were
-        heading += np.pi
-        np.remainder(heading, 2 * np.pi, out=heading)
-        heading -= np.pi
+        heading += _PI
+        np.remainder(heading, _TWO_PI, out=heading)
+        heading -= _PI
         self.heading = heading
         self._advance_waypoints()
         if self.leave_at_goal:
@@ -395,17 +400,17 @@ class World:
         gap -= r0
         if not self._all_active:
             gap = np.where(self.active[:, 1:], gap, np.inf)
-        contact = np.logical_or.reduce(gap < CONTACT_GAP, -1)
+        contact = np.logical_or.reduce(gap < _CONTACT, -1)
         if geom.wn is not None:
-            contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < CONTACT_GAP
-        intrusion = gap / PERSONAL_SPACE
-        np.subtract(1.0, intrusion, out=intrusion)
+            contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < _CONTACT
+        intrusion = gap / _SPACE
+        np.subtract(_ONE, intrusion, out=intrusion)
         # np.clip's values, without its Python wrapper
-        np.minimum(np.maximum(intrusion, 0.0, out=intrusion), 1.0, out=intrusion)
+        np.minimum(np.maximum(intrusion, _ZERO, out=intrusion), _ONE, out=intrusion)
         intrusion = np.add.reduce(intrusion, -1)
-        reached = ~self.goal_reached & (left < 0.3)
+        reached = ~self.goal_reached & (left < _GOAL_REACHED)
         self.goal_reached |= reached
         progress -= contact  # 1 per contact (the bool counts as 1.0)
-        progress -= 0.1 * intrusion
-        progress += 5.0 * reached
+        progress -= _INTRUSION_W * intrusion
+        progress += _GOAL_BONUS * reached
         return progress, contact
