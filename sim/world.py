@@ -140,6 +140,7 @@ class World:
         self._legs = np.array([[float(seg[k, j:].sum()) if j < wp0.shape[1] - 1 else 0.0
                                 for j in range(wp0.shape[1])] for k in range(b)])
         self._geom_step = -1
+        self._reach = _c(self.params.waypoint_reach)
         self._yaw_lim, self._neg_yaw_lim = _c(ROBOT_YAW_RATE * self.dt), _c(-(ROBOT_YAW_RATE * self.dt))
         self._build_spaces()
         self.target = self.waypoints[self._bi, self._ni, self.wp_index]
@@ -362,7 +363,7 @@ class World:
         changed = False
         for _ in range(last):  # at most V - 1 advances per step; V is tiny
             wp = self.target
-            near = _norm(wp - self.pos) < self.params.waypoint_reach
+            near = _norm(wp - self.pos) < self._reach
             if not np.count_nonzero(near):  # most steps: no one is at a via point
                 break
             nxt = self.waypoints[self._bi, self._ni, np.minimum(self.wp_index + 1, last)]
