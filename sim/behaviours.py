@@ -274,10 +274,10 @@ class CrowdBehaviour:
             f_wall = np.empty((self.b, self.n, 2))
             fx = wm * geom.wx
             fx /= inv
-            f_wall[..., 0] = np.add.reduce(fx, 1)  # wall rows in order
+            np.add.reduce(fx, 1, out=f_wall[..., 0])  # wall rows in order
             np.multiply(wm, geom.wy, out=fx)
             fx /= inv
-            f_wall[..., 1] = np.add.reduce(fx, 1)
+            np.add.reduce(fx, 1, out=f_wall[..., 1])
             f += f_wall
         return v0 + f, v0, f_wall, (e, dist, slow)
 
@@ -313,12 +313,12 @@ class CrowdBehaviour:
         mag = np.where(mask, mag, _ZERO)
         f = np.empty((self.b, self.n, 2))
         n0 *= mag
-        f[..., 0] = n0.sum(1)  # neighbour rows in order
+        np.add.reduce(n0, 1, out=f[..., 0])  # neighbour rows in order
         n1 *= mag
-        f[..., 1] = n1.sum(1)
+        np.add.reduce(n1, 1, out=f[..., 1])
         # this sum runs along contiguous [i, j] rows: numpy's pairwise sum, as it always did
         np.maximum(cos_phi, _ZERO, out=cos_phi)
-        side = np.multiply(mag.transpose(0, 2, 1), cos_phi.transpose(0, 2, 1), order="C").sum(-1)
+        side = np.add.reduce(np.multiply(mag.transpose(0, 2, 1), cos_phi.transpose(0, 2, 1), order="C"), -1)
         side *= q.pass_right
         f[..., 0] += side * heading[..., 1]
         f[..., 1] -= side * heading[..., 0]
@@ -654,12 +654,12 @@ class CrowdBehaviour:
         mag *= nd < q.robot_reach
         if self._has_unseen:
             mag *= ~self._unseen
-        v += (mag[..., None] * n_ij).sum(1)
+        v += np.add.reduce(mag[..., None] * n_ij, 1)
         left = e[:, ::-1] * _LEFT
         np.maximum(cos_phi, _ZERO, out=cos_phi)
         cos_phi *= mag
         # x * -left added is x * left subtracted (exactly): a push to the right
-        v -= (q.pass_right * cos_phi.sum(-1))[:, None] * left
+        v -= (q.pass_right * np.add.reduce(cos_phi, -1))[:, None] * left
         if f_wall is not None:  # the walker's wall term: its row 0 is the robot's
             v += f_wall[:, 0]
         # the robot slows or side-steps but never backs away from its goal, and never steers
