@@ -37,7 +37,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from sim.context import BESIDE
-from sim.geometry import StateGeometry, Walls, state_geometry
+from sim.geometry import StateGeometry, Walls, _c, state_geometry
 from sim.params import BehaviourParams
 from stars.vocab import ACTIONS
 
@@ -46,13 +46,6 @@ AVOID, FOLLOW, NOT_CONSIDER, OVERTAKE, YIELD = (ACTIONS.index(m) for m in
 __all__ = ["BehaviourParams", "CrowdBehaviour"]
 _LEFT = np.array([-1.0, 1.0])
 """``v[::-1] * _LEFT`` is ``v`` turned 90 degrees left (exactly: a swap and a sign)."""
-
-
-def _c(x: float) -> np.ndarray:
-    """``x`` as a 0-d float64 array: in arithmetic with float64 arrays the same value and result
-    as the Python float, at about 0.6x the call's cost (NumPy's weak-scalar promotion of a Python
-    float costs ~0.25 us per operation, which adds up over a step's hundreds of small ones)."""
-    return np.array(x, np.float64)
 
 
 _ZERO, _ONE, _TWO, _EPS = _c(0.0), _c(1.0), _c(2.0), _c(1e-9)

@@ -36,14 +36,14 @@ from pettingzoo import ParallelEnv
 
 from scenarios.catalogue import PHYSICS_RATE, EpisodeSpec, Family
 from sim.behaviours import BehaviourParams
-from sim.geometry import k_nearest
+from sim.geometry import _c, k_nearest
 from sim.world import ACTION_BOUND, World
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
 OBS_RANGE = 10.0
 """Observed relative positions are clipped to +- this (m); farther agents are absent."""
-_RANGE, _INF = np.array(OBS_RANGE), np.array(np.inf)  # 0-d: cheaper than Python floats (sim.behaviours._c)
+_RANGE, _INF = _c(OBS_RANGE), _c(np.inf)  # 0-d arrays: cheaper operands than Python floats
 VEL_BOUND = 5.0
 STATE_BOUND = 100.0
 

@@ -21,7 +21,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_ZERO, _ONE = np.array(0.0), np.array(1.0)  # 0-d: cheaper than Python floats (sim.behaviours._c)
+
+def _c(x: float) -> np.ndarray:
+    """``x`` as a read-only 0-d float64 array: in arithmetic with float64 arrays the same value
+    and result as the Python float, at about 0.6x the call's cost (NumPy's weak-scalar promotion
+    of a Python float costs ~0.25 us an operation, which adds up over a step's hundreds of small
+    ones)."""
+    a = np.array(x, np.float64)
+    a.setflags(write=False)
+    return a
+
+
+_ZERO, _ONE = _c(0.0), _c(1.0)
 DENSE_MAX = 48
 """Largest number of agents whose pairs are formed densely (above it: one episode at a time)."""
 

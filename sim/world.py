@@ -40,7 +40,7 @@ HEADING_MIN_SPEED = 0.25
 ROBOT_YAW_RATE = 1.5
 """Largest turn rate (rad/s) of the robot's heading."""
 _NO_CONTACT = pymunk.ShapeFilter(categories=0, mask=0)
-# the constants above and the step's literals as 0-d arrays (sim.behaviours._c: the same values,
+# the constants above and the step's literals as 0-d arrays (sim.geometry._c: the same values,
 # a cheaper call than with a Python float)
 _BOUND, _NEG_BOUND = _c(ACTION_BOUND), _c(-ACTION_BOUND)
 _CONTACT, _SPACE, _MIN_SPEED = _c(CONTACT_GAP), _c(PERSONAL_SPACE), _c(HEADING_MIN_SPEED)
