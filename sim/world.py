@@ -25,8 +25,8 @@ import pymunk
 import pymunk.batch
 
 from scenarios.catalogue import PHYSICS_RATE
-from sim.behaviours import _EPS, _ONE, _ZERO, BehaviourParams, CrowdBehaviour, _c, _norm
-from sim.geometry import StateGeometry
+from sim.behaviours import _EPS, _ONE, _ZERO, BehaviourParams, CrowdBehaviour, _norm
+from sim.geometry import StateGeometry, _c
 
 PHYSICS_DT = 1.0 / PHYSICS_RATE
 ACTION_BOUND = 2.5
