@@ -21,6 +21,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+
+def _c(x: float) -> np.ndarray:
+    """``x`` as a read-only 0-d float64 array: in arithmetic with float64 arrays the same value
+    and result as the Python float, at about 0.6x the call's cost (NumPy's weak-scalar promotion
+    of a Python float costs ~0.25 us an operation, which adds up over a step's hundreds of small
+    ones)."""
+    a = np.array(x, np.float64)
+    a.setflags(write=False)
+    return a
+
+
+_ZERO, _ONE = _c(0.0), _c(1.0)
 DENSE_MAX = 48
 """Largest number of agents whose pairs are formed densely (above it: one episode at a time)."""
 
@@ -124,7 +136,7 @@ class Walls:
         and the distance."""
         x, y = pos[:, None, :, 0], pos[:, None, :, 1]
         t = ((x - self.a0) * self.ab0 + (y - self.a1) * self.ab1) / self.l2
-        t = np.minimum(np.maximum(t, 0.0), 1.0)
+        np.minimum(np.maximum(t, _ZERO, out=t), _ONE, out=t)
         wx = x - (self.a0 + t * self.ab0)
         wy = y - (self.a1 + t * self.ab1)
         return wx, wy, np.hypot(wx, wy)

@@ -25,8 +25,8 @@ import pymunk
 import pymunk.batch
 
 from scenarios.catalogue import PHYSICS_RATE
-from sim.behaviours import BehaviourParams, CrowdBehaviour, _norm
-from sim.geometry import StateGeometry
+from sim.behaviours import _EPS, _ONE, _ZERO, BehaviourParams, CrowdBehaviour, _norm
+from sim.geometry import StateGeometry, _c
 
 PHYSICS_DT = 1.0 / PHYSICS_RATE
 ACTION_BOUND = 2.5
@@ -40,6 +40,12 @@ HEADING_MIN_SPEED = 0.25
 ROBOT_YAW_RATE = 1.5
 """Largest turn rate (rad/s) of the robot's heading."""
 _NO_CONTACT = pymunk.ShapeFilter(categories=0, mask=0)
+# the constants above and the step's literals as 0-d arrays (sim.geometry._c: the same values,
+# a cheaper call than with a Python float)
+_BOUND, _NEG_BOUND = _c(ACTION_BOUND), _c(-ACTION_BOUND)
+_CONTACT, _SPACE, _MIN_SPEED = _c(CONTACT_GAP), _c(PERSONAL_SPACE), _c(HEADING_MIN_SPEED)
+_PI, _TWO_PI, _DV_EPS = _c(np.pi), _c(2 * np.pi), _c(1e-12)
+_GOAL_REACHED, _INTRUSION_W, _GOAL_BONUS = _c(0.3), _c(0.1), _c(5.0)
 
 
 def _direct_calls():
@@ -134,6 +140,8 @@ class World:
         self._legs = np.array([[float(seg[k, j:].sum()) if j < wp0.shape[1] - 1 else 0.0
                                 for j in range(wp0.shape[1])] for k in range(b)])
         self._geom_step = -1
+        self._reach = _c(self.params.waypoint_reach)
+        self._yaw_lim, self._neg_yaw_lim = _c(ROBOT_YAW_RATE * self.dt), _c(-(ROBOT_YAW_RATE * self.dt))
         self._build_spaces()
         self.target = self.waypoints[self._bi, self._ni, self.wp_index]
         self._advance_waypoints()
@@ -213,23 +221,30 @@ class World:
         n, out, vb = self.n, self._out, self._vel_buf
         dv_max = self._dv_max
         vb_agents = vb[:, :n]
-        for _ in range(self.substeps):
-            dv = v_des - self.vel
+        vel = self.vel
+        last = self.substeps - 1
+        for s in range(self.substeps):
+            dv = v_des - vel
             dvn = _norm(dv)
-            np.maximum(dvn, 1e-12, out=dvn)
+            np.maximum(dvn, _DV_EPS, out=dvn)
             np.divide(dv_max, dvn, out=dvn)
-            dv *= np.minimum(dvn, 1.0, out=dvn)[..., None]
-            np.add(self.vel, dv, out=vb_agents)
+            dv *= np.minimum(dvn, _ONE, out=dvn)[..., None]
+            np.add(vel, dv, out=vb_agents)
             if self._direct is not None and self._stepped:
                 self._step_direct(out)
             else:
                 self._step_public(out)
+            # between substeps only the velocities are needed (read before ``out`` is written
+            # again); the state keeps arrays of its own
             if self._all_active:
-                self.pos = out[..., :2].copy()
-                self.vel = out[..., 2:].copy()
+                vel = out[..., 2:] if s < last else out[..., 2:].copy()
             else:
-                self.pos = np.where(self.active[..., None], out[..., :2], self.pos)
-                self.vel = np.where(self.active[..., None], out[..., 2:], 0.0)
+                vel = np.where(self.active[..., None], out[..., 2:], 0.0)
+        if self._all_active:
+            self.pos = out[..., :2].copy()
+        else:
+            self.pos = np.where(self.active[..., None], out[..., :2], self.pos)
+        self.vel = vel
 
     def _step_direct(self, out: np.ndarray):
         """One physics step of every space through pymunk's C functions (what
@@ -273,11 +288,16 @@ class World:
 
     def builtin_actions(self) -> np.ndarray:
         """``[B, N, 2]`` the built-in policies' desired velocities for the current state."""
-        noise = np.empty((self.b, self.n, 2))
-        uniform = np.empty((self.b, self.n))
-        for k, rng in enumerate(self._noise):  # one fixed-shape draw per episode and step
-            noise[k] = rng.standard_normal((self.n, 2))
-            uniform[k] = rng.random(self.n)
+        if self.b == 1:  # the same draws as below, without the copies
+            rng = self._noise[0]
+            noise = rng.standard_normal((1, self.n, 2))
+            uniform = rng.random((1, self.n))
+        else:
+            noise = np.empty((self.b, self.n, 2))
+            uniform = np.empty((self.b, self.n))
+            for k, rng in enumerate(self._noise):  # one fixed-shape draw per episode and step
+                noise[k] = rng.standard_normal((self.n, 2))
+                uniform[k] = rng.random(self.n)
         self.behaviour.t = self.t
         return self.behaviour.act(self.pos, self.vel, self.heading, self.target, self.active,
                                   noise, uniform, self._final_arg, self.geometry())
@@ -285,12 +305,15 @@ class World:
     def advance(self, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control period with desired velocities ``[B, N, 2]``; returns the robots'
         rewards ``[B]`` and whether each robot was in contact ``[B]``."""
-        v_des = np.minimum(np.maximum(np.asarray(v_des, float), -ACTION_BOUND), ACTION_BOUND)
+        v_des = np.maximum(np.asarray(v_des, float), _NEG_BOUND)  # a new array: the caller's is kept
+        np.minimum(v_des, _BOUND, out=v_des)
         bad = np.isnan(v_des)
-        if bad.any():
+        if np.count_nonzero(bad):
             v_des[bad] = 0.0
         speed = _norm(v_des)
-        v_des *= np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-9))[..., None]
+        np.maximum(speed, _EPS, out=speed)
+        np.divide(self.max_speed, speed, out=speed)
+        v_des *= np.minimum(speed, _ONE, out=speed)[..., None]
         if self._pending:
             # appear delayed agents (their bodies collide from now on)
             appear = ~self.active & ~self.gone & (self.delay <= self.t + 1e-9)
@@ -307,12 +330,18 @@ class World:
         sp = _norm(self.vel)
         # heading follows the direction of travel; standing or jostled agents keep theirs, and
         # the robot turns at most ROBOT_YAW_RATE (a base does not spin when pushed)
-        moving = sp > HEADING_MIN_SPEED
-        want = np.where(moving, np.arctan2(self.vel[..., 1], self.vel[..., 0]), self.heading)
-        turn = (want - self.heading + np.pi) % (2 * np.pi) - np.pi
-        lim = ROBOT_YAW_RATE * self.dt
-        turn[:, 0] = np.minimum(np.maximum(turn[:, 0], -lim), lim)
-        self.heading = (self.heading + turn + np.pi) % (2 * np.pi) - np.pi
+        moving = sp > _MIN_SPEED
+        turn = np.where(moving, np.arctan2(self.vel[..., 1], self.vel[..., 0]), self.heading)
+        turn -= self.heading  # in place below: (want - heading + pi) % 2 pi - pi
+        turn += _PI
+        np.remainder(turn, _TWO_PI, out=turn)
+        turn -= _PI
+        turn[:, 0] = np.minimum(np.maximum(turn[:, 0], self._neg_yaw_lim), self._yaw_lim)
+        heading = self.heading + turn  # a new array: earlier headings handed out stay as they were
+        heading += _PI
+        np.remainder(heading, _TWO_PI, out=heading)
+        heading -= _PI
+        self.heading = heading
         self._advance_waypoints()
         if self.leave_at_goal:
             # a pedestrian that reaches its goal leaves the scene (people do not stand at their
@@ -320,7 +349,7 @@ class World:
             at_goal = (self.wp_index == self._last_wp) & (_norm(self.waypoints[:, :, -1] - self.pos) < GOAL_LEAVE)
             leave = at_goal & self.active
             leave[:, 0] = False
-            if leave.any():
+            if np.count_nonzero(leave):
                 for k, i in np.argwhere(leave):
                     self.shapes[k][i].filter = _NO_CONTACT
                 self.gone |= leave
@@ -334,15 +363,15 @@ class World:
         changed = False
         for _ in range(last):  # at most V - 1 advances per step; V is tiny
             wp = self.target
-            near = _norm(wp - self.pos) < self.params.waypoint_reach
-            if not near.any():  # most steps: no one is at a via point
+            near = _norm(wp - self.pos) < self._reach
+            if not np.count_nonzero(near):  # most steps: no one is at a via point
                 break
             nxt = self.waypoints[self._bi, self._ni, np.minimum(self.wp_index + 1, last)]
             # a via point counts as passed once the agent is near it and past it along the next
             # leg (so an agent pushed back through a door aims at the door again, not the wall)
             past = ((self.pos - wp) * (nxt - wp)).sum(-1) > 0
             reach = near & past & (self.wp_index < last)
-            if not reach.any():
+            if not np.count_nonzero(reach):
                 break
             self.wp_index = self.wp_index + reach
             self.target = self.waypoints[self._bi, self._ni, self.wp_index]
@@ -350,12 +379,13 @@ class World:
         if changed or self.steps == 0:
             self._final = self.wp_index == last
             # every agent on its last leg: the behaviours need no per-agent choice
-            self._final_arg = None if self._final.all() else self._final
+            self._final_arg = None if np.count_nonzero(self._final) == self._final.size else self._final
+            # the robot's route beyond its current via point (changes only with wp_index)
+            self._legs_now = self._legs[self._bi[:, 0], self.wp_index[:, 0]]
 
     def _path_left(self) -> np.ndarray:
-        j = self.wp_index[:, 0]
-        d = self.waypoints[self._bi[:, 0], 0, j] - self.pos[:, 0]
-        return np.sqrt(_dot(d, d)) + self._legs[self._bi[:, 0], j]
+        d = self.target[:, 0] - self.pos[:, 0]  # target[:, 0]: the robot's current waypoint
+        return np.sqrt(_dot(d, d)) + self._legs_now
 
     def _reward(self) -> tuple[np.ndarray, np.ndarray]:
         """The robots' rewards: progress along the route (m) - 1 per contact - 0.1 x the
@@ -371,12 +401,17 @@ class World:
         gap -= r0
         if not self._all_active:
             gap = np.where(self.active[:, 1:], gap, np.inf)
-        contact = np.logical_or.reduce(gap < CONTACT_GAP, -1)
+        contact = np.logical_or.reduce(gap < _CONTACT, -1)
         if geom.wn is not None:
-            contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < CONTACT_GAP
-        intrusion = gap / PERSONAL_SPACE
-        np.subtract(1.0, intrusion, out=intrusion)
-        intrusion = np.add.reduce(np.clip(intrusion, 0.0, 1.0, out=intrusion), -1)
-        reached = ~self.goal_reached & (left < 0.3)
+            contact |= np.minimum.reduce(geom.wn[:, :, 0] - r0, -1) < _CONTACT
+        intrusion = gap / _SPACE
+        np.subtract(_ONE, intrusion, out=intrusion)
+        # np.clip's values, without its Python wrapper
+        np.minimum(np.maximum(intrusion, _ZERO, out=intrusion), _ONE, out=intrusion)
+        intrusion = np.add.reduce(intrusion, -1)
+        reached = ~self.goal_reached & (left < _GOAL_REACHED)
         self.goal_reached |= reached
-        return progress - 1.0 * contact - 0.1 * intrusion + 5.0 * reached, contact
+        progress -= contact  # 1 per contact (the bool counts as 1.0)
+        progress -= _INTRUSION_W * intrusion
+        progress += _GOAL_BONUS * reached
+        return progress, contact
