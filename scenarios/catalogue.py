@@ -48,7 +48,7 @@ _WINDOW_KEYS = {"length", "rate"}
 _ROBOT_KEYS = {"start", "goal", "via", "speed", "clearance", "hesitation", "jerkiness"}
 _GROUP_KEYS = {"count", "start", "goal", "via", "speed", "delay", "modes", "focus", "name",
                "leader", "link", "pause", "yield_to_pedestrian", "same_count", "present",
-               "unseen_by_robot"}
+               "unseen_by_robot", "overtake_lane", "noise"}
 LINKS = ("beside", "behind", "queue")
 """How a linked group's pedestrians move with their leaders (``link`` key; docs/simulator.md,
 "Context families"): ``beside`` keeps the offset it starts at from its leader (a group in
@@ -290,6 +290,14 @@ class GroupSpec:
     present: float = 1.0
     """Context: the share of episodes in which the group is there at all; every group with a
     share below 1 shares one draw per episode (so such groups appear together); 1: no draw."""
+    noise: float = 1.0
+    """Context: a multiple of the pedestrians' own velocity noise (``BehaviourParams.ped_noise``):
+    0 for a leader whose companions move at its velocity, so that they carry their own noise
+    only, as they do walking by themselves."""
+    overtake_lane: float | None = None
+    """Context: an overtaker's passing lane, metres from the robot's centre line (``None``: the
+    behaviour model's, ``overtake_lane`` plus both radii), so that one starting on that line
+    passes without a sideways step (a companion beside it keeps its place)."""
 
 
 @dataclass(frozen=True)
@@ -319,6 +327,7 @@ class Family:
         """Does a group link pedestrians to leaders, or give them pauses or pedestrian yield
         targets (a context family, docs/simulator.md; its windows carry pair labels)?"""
         return any(g.leader or g.pause is not None or g.yield_to_pedestrian is not None or g.unseen_by_robot
+                   or g.overtake_lane is not None or g.noise != 1.0
                    for g in self.groups)
 
     @property
@@ -459,7 +468,8 @@ class Family:
         style = {k: float(rng.uniform(*getattr(r, k))) for k in ("clearance", "hesitation", "jerkiness")}
         modes = np.array(modes, np.int64)
         context = (self._context(rng, counts, modes, np.array(pos, float), np.array(placed_by)) if self.has_context
-                   else dict(modes=modes, leader=None, link=None, yield_target=None, pause=None, unseen=None))
+                   else dict(modes=modes, leader=None, link=None, yield_target=None, pause=None, unseen=None,
+                             lane=None, noise=None))
         return EpisodeSpec(
             family=self.name, layout=self.layout.name, walls=self.layout.walls.copy(),
             pos=np.array(pos, float), waypoints=waypoints, speed=np.array(speed, float),
@@ -469,7 +479,8 @@ class Family:
             delay=np.array(delay, float), modes=context["modes"],
             group=np.array(group_of, np.int64), style=style,
             leader=context["leader"], link=context["link"], yield_target=context["yield_target"],
-            pause=context["pause"], unseen=context["unseen"],
+            pause=context["pause"], unseen=context["unseen"], lane=context["lane"],
+            noise=context["noise"],
             focus=-1 if focus is None else ACTIONS.index(focus),
             noise_seed=int(rng.integers(2**63 - 1)), window=self.window, rate=self.rate,
         )
@@ -488,11 +499,17 @@ class Family:
         leader, link = np.full(n, -1, np.int64), np.zeros(n, np.int64)
         target, pause = np.zeros(n, np.int64), np.full((n, 2), np.nan)
         unseen = np.zeros(n, bool)
+        lane = np.full(n, np.nan) if any(g.overtake_lane is not None for g in self.groups) else None
+        noise = np.ones(n) if any(g.noise != 1.0 for g in self.groups) else None
         first = 1 + np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
         nc, yd = ACTIONS.index("not_consider"), ACTIONS.index("yield")
         for k, (g, c) in enumerate(zip(self.groups, counts, strict=True)):
             idx = first[k] + np.arange(c)
             unseen[idx] = g.unseen_by_robot
+            if g.overtake_lane is not None:
+                lane[idx] = g.overtake_lane
+            if noise is not None:
+                noise[idx] = g.noise
             if g.leader and c:
                 if g.leader == "first":
                     heads, members = idx[:1], idx[1:]
@@ -531,7 +548,7 @@ class Family:
                 pause[free[hit], 0] = (a0 + (a1 - a0) * u[:, 1])[hit]
                 pause[free[hit], 1] = (s0 + (s1 - s0) * u[:, 2])[hit]
         return {"modes": modes, "leader": leader, "link": link, "yield_target": target, "pause": pause,
-                "unseen": unseen}
+                "unseen": unseen, "lane": lane, "noise": noise}
 
 
 @dataclass
@@ -575,16 +592,23 @@ class EpisodeSpec:
     """``[N, 2]`` (earliest start s, seconds) of a stop not caused by the robot; NaN: none."""
     unseen: np.ndarray | None = None
     """``[N]`` bool: the robot's planner leaves this pedestrian out (``unseen_by_robot``)."""
+    lane: np.ndarray | None = None
+    """``[N]`` an overtaker's passing lane (m from the robot's centre line, ``overtake_lane``);
+    NaN or ``None``: the behaviour model's."""
+    noise: np.ndarray | None = None
+    """``[N]`` multiple of each pedestrian's own velocity noise (``noise``); ``None``: 1."""
 
     def context(self) -> dict[str, np.ndarray]:
-        """``leader, link, yield_target, pause, unseen`` with their defaults filled in (no context)."""
+        """``leader, link, yield_target, pause, unseen, lane, noise`` with their defaults filled in (no context)."""
         n = self.num_agents
         return {"leader": np.full(n, -1, np.int64) if self.leader is None else np.asarray(self.leader, np.int64),
                 "link": np.zeros(n, np.int64) if self.link is None else np.asarray(self.link, np.int64),
                 "yield_target": (np.zeros(n, np.int64) if self.yield_target is None
                                  else np.asarray(self.yield_target, np.int64)),
                 "pause": np.full((n, 2), np.nan) if self.pause is None else np.asarray(self.pause, float),
-                "unseen": np.zeros(n, bool) if self.unseen is None else np.asarray(self.unseen, bool)}
+                "unseen": np.zeros(n, bool) if self.unseen is None else np.asarray(self.unseen, bool),
+                "lane": np.full(n, np.nan) if self.lane is None else np.asarray(self.lane, float),
+                "noise": np.ones(n) if self.noise is None else np.asarray(self.noise, float)}
 
     @property
     def num_agents(self) -> int:
@@ -690,6 +714,12 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     unseen = g.get("unseen_by_robot", False)
     if not isinstance(unseen, bool):
         _fail(where, f"{key}.unseen_by_robot", f"expected true or false, got {unseen!r}")
+    noise = _number(where, f"{key}.noise", g.get("noise", 1.0), 0.0, 10.0)
+    lane = None
+    if "overtake_lane" in g:
+        lane = _number(where, f"{key}.overtake_lane", g["overtake_lane"], 0.6, 5.0)
+        if weights.get("overtake", 0) <= 0:
+            _fail(where, f"{key}.overtake_lane", "only a group that may overtake has a passing lane")
     if not (same or near):  # a same_count group is checked once its count is known (_check_context)
         _check_density(where, key, count[1], start)
     for part, reg in (("start", start), ("goal", goal)):
@@ -701,7 +731,8 @@ def _parse_group(where, i, g, layout: Layout, r_start, r_dir) -> GroupSpec:
     return GroupSpec(count=(int(count[0]), int(count[1])), start=start, goal=goal, modes=weights,
                      via=via, speed=speed, delay=delay, focus=focus, name=str(g.get("name", "")),
                      leader=led, link=link, pause=pause, yield_to_pedestrian=ytp, same_count=same,
-                     present=present, unseen_by_robot=unseen)
+                     present=present, unseen_by_robot=unseen, overtake_lane=lane,
+                     noise=noise)
 
 
 def _check_context(where: str, groups: tuple[GroupSpec, ...]) -> tuple[GroupSpec, ...]:

@@ -163,6 +163,11 @@ class CrowdBehaviour:
         # pedestrians the robot's planner does not see (unseen_by_robot): [b, n - 1]
         self._unseen = np.stack([c["unseen"][1:] for c in ctx])
         self._has_unseen = bool(self._unseen.any())
+        lane = np.stack([c["lane"] for c in ctx])  # overtake_lane: a family's own passing lane
+        self._over_lane = np.where(np.isnan(lane), self._over_lane, lane)
+        scale = np.stack([c["noise"] for c in ctx])[:, 1:]  # noise: a group's own velocity noise
+        if (scale != 1.0).any():
+            self._ped_jerk = (self._ped_jerk * scale)[..., None]
         self.ped_pause_left = np.zeros((b, n))
         self.ped_paused = np.zeros((b, n), bool)  # the pause began
         self.offset = None  # beside links: the offset from the leader, fixed at the first step

@@ -1,5 +1,6 @@
 """Confounders timed like the decider (issue 12, item 6): the ``same_count``, ``present``,
-``near`` start and ``unseen_by_robot`` keys, and the property the context families are built on:
+``near`` start, ``unseen_by_robot``, ``overtake_lane`` and ``noise`` keys, and the property the
+context families are built on:
 a pedestrian that gives way to a person moves like one that gives way to the robot, relative to
 the robot too (docs/labels.md, "Context certificate")."""
 
@@ -132,6 +133,11 @@ NEAR = {"near": "a", "by": [1.0, 1.0, 0.0, 0.0]}
     ((group("a"), group("b", goal=NEAR)), "pedestrians[1].goal.near", "only a start"),
     ((group("a", present=1.5),), "pedestrians[0].present", "outside"),
     ((group("a", unseen_by_robot="yes"),), "pedestrians[0].unseen_by_robot", "true or false"),
+    ((group("a", overtake_lane=2.0),), "pedestrians[0].overtake_lane", "only a group that may overtake"),
+    ((group("a", modes={"overtake": 1.0}, start={"rect": [-6.0, -5.8, 1.0, 2.0]}, goal={"offset": [8.0, 8.0, 0.0, 0.0]},
+            overtake_lane=0.1),), "pedestrians[0].overtake_lane", "outside"),
+    ((group("a", noise=-1.0),), "pedestrians[0].noise", "outside"),
+    ((group("a", noise="none"),), "pedestrians[0].noise", "finite number"),
 ])
 def test_bad_near_present_and_unseen_keys_name_the_key(groups, key, words):
     with pytest.raises(UserError) as e:
@@ -159,6 +165,64 @@ def test_the_robot_does_not_steer_for_an_unseen_pedestrian():
     seen, unseen, alone = episode(False), episode(True), episode(True, far=True)
     assert np.abs(seen[:, 1] - alone[:, 1]).max() > 0.05  # it steers away from a person it sees
     np.testing.assert_allclose(unseen, alone, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- a passing lane, no noise
+
+def _overtaker(lane: float | None, lateral: float = -1.9):
+    """The robot drives +x at 0.8 m/s; an overtaker starts 4 m behind it, ``lateral`` m to its
+    side, at 1.8 m/s (with ``overtake_lane`` = ``lane`` when given), unseen by the robot (which
+    would otherwise edge away from it). Returns the spec and the rollout."""
+    g = {"name": "o", "count": [1, 1], "start": {"rect": [-9.0, -9.0, lateral, lateral]},
+         "goal": {"offset": [14.0, 14.0, 0.0, 0.0]}, "speed": [1.8, 1.8], "modes": {"overtake": 1.0},
+         "unseen_by_robot": True}
+    if lane is not None:
+        g["overtake_lane"] = lane
+    f = parse_family({"layout": {"name": "open", "size": 26.0},
+                      "robot": {"start": {"rect": [-5.0, -5.0, 0.0, 0.0]}, "goal": {"rect": [10.0, 10.0, 0.0, 0.0]},
+                                "speed": [0.8, 0.8]},
+                      "pedestrians": [g]}, "t.toml", "t")
+    spec = f.sample(np.random.default_rng(0))
+    return spec, simulate_batch([spec])[0]
+
+
+def test_an_overtaker_on_its_own_lane_passes_without_a_sideways_step():
+    """Without the key the overtaker steps in to the behaviour model's lane (``overtake_lane``
+    0.75 m plus both radii from the robot's line) to pass; with ``overtake_lane`` equal to its
+    start offset it passes on its own line: it gets ahead either way."""
+    spec, plain = _overtaker(None)
+    lane = 0.75 + spec.radius[1] + spec.radius[0]
+    lat = plain.tracks[1, :, 1] - plain.tracks[0, :, 1]
+    assert abs(np.abs(lat).min() - lane) < 0.1  # it walked the model's lane
+    spec, own = _overtaker(1.9)
+    assert np.isnan(spec.context()["lane"][0]) and spec.context()["lane"][1] == 1.9
+    lat = own.tracks[1, :, 1] - own.tracks[0, :, 1]
+    assert np.abs(lat + 1.9).max() < 0.06  # on its line throughout, but for its own velocity noise
+    for ro in (plain, own):
+        along = ro.tracks[1, :, 0] - ro.tracks[0, :, 0]
+        assert along[0] < -3.5 and along[-1] > 1.0  # behind, then ahead
+
+
+def test_a_pedestrian_without_noise_walks_straight_and_leaves_the_others_streams_alone():
+    """``noise = 0``: a pedestrian alone in an open room walks a straight line to its goal (its
+    own velocity noise is the only thing that could turn it); one with the default noise does
+    not, and a pedestrian far from it moves exactly as before."""
+    def episode(noise: float | None):
+        a = {"name": "a", "count": [1, 1], "start": {"rect": [-6.0, -6.0, 3.0, 3.0]},
+             "goal": {"offset": [10.0, 10.0, 0.0, 0.0]}, "speed": [1.2, 1.2], "modes": {"not_consider": 1.0}}
+        if noise is not None:
+            a["noise"] = noise
+        b = {"name": "b", "count": [1, 1], "start": {"rect": [-6.0, -6.0, -4.0, -4.0]},
+             "goal": {"offset": [10.0, 10.0, 0.0, 0.0]}, "speed": [1.2, 1.2], "modes": {"not_consider": 1.0}}
+        f = parse_family({"layout": {"name": "open", "size": 20.0},
+                          "robot": {"start": {"rect": [-6.0, -6.0, -8.0, -8.0]}, "goal": {"rect": [6.0, 6.0, -8.0, -8.0]}},
+                          "pedestrians": [a, b]}, "t.toml", "t")
+        return simulate_batch([f.sample(np.random.default_rng(0))])[0].tracks
+    plain, quiet, one = episode(None), episode(0.0), episode(1.0)
+    assert np.abs(quiet[1, :, 1] - 3.0).max() < 1e-6
+    assert np.abs(plain[1, :, 1] - 3.0).max() > 0.01
+    np.testing.assert_array_equal(one, plain)  # noise = 1 is the default
+    np.testing.assert_allclose(quiet[2], plain[2], atol=1e-9)  # 7 m away: beyond every force
 
 
 # ----------------------------------------------------------------------------- timed like the decider
