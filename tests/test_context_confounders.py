@@ -273,26 +273,35 @@ FO = ACTIONS.index("follow")
 COMPANIONS = ("left companion", "right companion")
 
 
-def _companions(windows: int):
-    """Per left or right companion of follower_companions: (walker present, cause, observed,
-    mean along and |lateral| offset from the robot in its frame, own mean speed, robot mean speed)."""
-    f = CAT["follower_companions"]
+def _members(family: str, members: tuple[str, ...], leaders: tuple[str, ...], windows: int):
+    """Per pedestrian of the ``members`` groups of ``family``: (its leader group present, cause,
+    observed, mean along and |lateral| offset from the robot in its frame, own mean speed, robot
+    mean speed, mean |lateral| offset while abreast of the robot (along within 0.5 m; nan if
+    never))."""
+    f = CAT[family]
     out = []
     for i in range(windows):
         ro = simulate_window(f, np.random.default_rng(np.random.SeedSequence([5, i])))
-        sc = to_scenario(ro, f"follower_companions/{i}", {})
+        sc = to_scenario(ro, f"{family}/{i}", {})
         names = [f.groups[g].name for g in ro.spec.group]
-        walker = "walker" in names
+        led = any(n in leaders for n in names)
         xy, h = sc.tracks[:, :, :2], sc.tracks[0, :, 2]
         fwd = np.stack([np.cos(h), np.sin(h)], -1)
         left = np.stack([-np.sin(h), np.cos(h)], -1)
         r_speed = np.hypot(*np.diff(xy[0], axis=0).T).mean() * RATE
-        for a in (k for k in range(1, len(names)) if names[k] in COMPANIONS):
+        for a in (k for k in range(1, len(names)) if names[k] in members):
             rel = xy[a] - xy[0]
-            out.append((walker, sc.node_labels["cause"][a], sc.node_labels["observed"][a],
-                        (rel * fwd).sum(-1).mean(), np.abs((rel * left).sum(-1)).mean(),
-                        np.hypot(*np.diff(xy[a], axis=0).T).mean() * RATE, r_speed))
+            along, lat = (rel * fwd).sum(-1), np.abs((rel * left).sum(-1))
+            abreast = np.abs(along) <= 0.5
+            out.append((led, sc.node_labels["cause"][a], sc.node_labels["observed"][a], along.mean(), lat.mean(),
+                        np.hypot(*np.diff(xy[a], axis=0).T).mean() * RATE, r_speed,
+                        lat[abreast].mean() if abreast.any() else np.nan))
     return np.array(out, float)
+
+
+def _companions(windows: int):
+    """The left and right companions of follower_companions (:func:`_members`)."""
+    return _members("follower_companions", COMPANIONS, ("walker",), windows)
 
 
 def test_the_walker_decides_the_companions_label():
@@ -319,6 +328,56 @@ def test_a_follower_companion_walks_like_one_on_its_own():
     assert abs(w[:, 6].mean() - o[:, 6].mean()) <= 0.06  # the robot's speed (m/s): a walker pushes it from behind
     # and the spread of the companions' own speeds covers the robot's
     assert o[:, 5].min() <= w[:, 5].min() and o[:, 5].max() >= w[:, 5].max()
+
+
+# ----------------------------------------------------------------------------- an overtaker's companion
+
+OV = ACTIONS.index("overtake")
+CF_FOLLOW = ("left companion", "companion behind")
+
+
+def test_companion_follower_leaders_decide_their_companions_labels():
+    """With a follower its two companions follow and with an overtaker the passing companion
+    overtakes; without them the same companions do not consider the robot; each case occurs, and
+    the observed labels agree (the companions themselves stay where the local rules say
+    not_consider: the context rule gives them their leader's)."""
+    for members, leader, mode in ((CF_FOLLOW, "follower", FO), (("passing companion",), "overtaker", OV)):
+        s = _members("companion_follower", members, (leader,), 24)
+        w = s[:, 0] == 1
+        assert w.sum() >= 8 and (~w).sum() >= 8, leader
+        assert (s[w, 1] == mode).all() and (s[~w, 1] == NC).all(), leader
+        assert (s[:, 2] == s[:, 1]).mean() >= 0.9, leader
+
+
+def test_a_lone_passer_walks_like_one_with_an_overtaker():
+    """The passing companion keeps the same place and pace relative to the robot, and the robot
+    drives as fast, whether it walks beside an overtaker or by itself; abreast of the robot it
+    is more than the overtake rule's 3.0 m out either way, and the overtaker within it (measured,
+    seed 5, 15 / 9 companions: along -1.78 / -1.77 m, lateral 3.19 / 3.16 m, abreast 3.19 / 3.15 m
+    (3.05 at least), speed 1.81 / 1.81 m/s, the robot 0.767 / 0.765 m/s, with / without; the
+    overtaker abreast 1.92-1.93 m)."""
+    s = _members("companion_follower", ("passing companion",), ("overtaker",), 24)
+    w, o = s[s[:, 0] == 1], s[s[:, 0] == 0]
+    assert abs(w[:, 3].mean() - o[:, 3].mean()) <= 0.05  # along the robot's heading (m)
+    assert abs(w[:, 4].mean() - o[:, 4].mean()) <= 0.05  # beside it (m): one alone wanders a little
+    assert abs(w[:, 5].mean() - o[:, 5].mean()) <= 0.02  # own speed (m/s)
+    assert abs(w[:, 6].mean() - o[:, 6].mean()) <= 0.01  # the robot's speed (m/s)
+    assert (s[:, 7] > 3.0).all()  # every one passes the robot beyond the overtake rule's 3.0 m
+    lead = _members("companion_follower", ("overtaker",), ("overtaker",), 24)
+    assert len(lead) >= 8 and (lead[:, 7] < 2.1).all() and (lead[:, 1] == OV).all()
+
+
+def test_a_companion_follower_follow_companion_walks_like_one_on_its_own():
+    """The follower's companions too (as in follower_companions, but the robot sees no one, so
+    its speed does not tell either; measured, seed 5, 30 / 18 companions: along -2.46 / -2.50 m,
+    lateral 1.24 / 1.22 m, speed 0.769 / 0.760 m/s, the robot 0.767 / 0.765 m/s, with /
+    without)."""
+    s = _members("companion_follower", CF_FOLLOW, ("follower",), 24)
+    w, o = s[s[:, 0] == 1], s[s[:, 0] == 0]
+    assert abs(w[:, 3].mean() - o[:, 3].mean()) <= 0.1
+    assert abs(w[:, 4].mean() - o[:, 4].mean()) <= 0.05
+    assert abs(w[:, 5].mean() - o[:, 5].mean()) <= 0.02
+    assert abs(w[:, 6].mean() - o[:, 6].mean()) <= 0.01
 
 
 # ----------------------------------------------------------------------------- giving way to a person
