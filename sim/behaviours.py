@@ -190,8 +190,8 @@ class CrowdBehaviour:
         lane = np.stack([c["lane"] for c in ctx])  # overtake_lane: a family's own passing lane
         self._over_lane = np.where(np.isnan(lane), self._over_lane, lane)
         scale = np.stack([c["noise"] for c in ctx])[:, 1:]  # noise: a group's own velocity noise
-        if (scale != 1.0).any():
-            self._ped_jerk = (self._ped_jerk * scale)[..., None]
+        if (scale != 1.0).any():  # the step reads q.ped_jerk: per pedestrian now, [b, n - 1, 1]
+            self._ped_jerk = q.ped_jerk = (self._ped_jerk * scale)[..., None]
         self.ped_pause_left = np.zeros((b, n))
         self.ped_paused = np.zeros((b, n), bool)  # the pause began
         self.offset = None  # beside links: the offset from the leader, fixed at the first step
