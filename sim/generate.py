@@ -259,6 +259,7 @@ class _Worker:
     def __init__(self, cfg: WindowSettings):
         self.cfg = cfg
         self._families = None
+        self._info = None
         self._focus_weights = None
         self._robot_styles = None
 
@@ -348,8 +349,18 @@ class _Worker:
                     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, e, 2, k]))
             sc = to_scenario(ro, f"{fam.name}/{e}", meta, rng, cfg.robot_label_noise,
                              t0=k * cfg.stride_steps / cfg.rate)
+            # checked here, in the worker, rather than where the parent writes it (which
+            # writes alone while the workers wait: with 2 workers the check cost 0.1 ms a window of
+            # the parent's serial 0.6)
+            sc.validate(self.info(), where=f"window {i}")
             out.append((int(i), sc))
         return out
+
+    def info(self):
+        """The store's :class:`stars.record.DatasetInfo`, which every window is checked against."""
+        if self._info is None:
+            self._info = dataset_info(self.cfg)
+        return self._info
 
 
 def _pick_family(rng: np.random.Generator, families, indices: list[int]) -> int:
@@ -532,6 +543,7 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
     info = dataset_info(settings)
     summary = Summary()
     worker = _Worker(settings)
+    worker._info = info
     out = Path(cfg.out)
     if out.exists() and out.is_dir():
         raise UserError(f"--out: {out} is a folder; give a file name such as {out / 'synthetic.h5'}")
@@ -585,12 +597,13 @@ def generate_store(cfg: GenerateConfig) -> GenerateResult:
             results = _in_order(pool, chunks, ahead=2 * workers + 1)
         else:
             results = map(worker.batch, chunks)
+        # every window was validated where it was made (_Worker.batch)
         if strat is None:
             path = write_store(out, info, windows(results), split_fractions=cfg.split_fractions, seed=seed,
-                               progress=cfg.progress, total=target)
+                               validate=False, progress=cfg.progress, total=target)
         else:
             path = write_store(out, info, strat.watch(windows(results)), splits=strat.splits,
-                               progress=cfg.progress, total=target)
+                               validate=False, progress=cfg.progress, total=target)
     finally:
         if pool is not None:
             pool.terminate()

@@ -59,7 +59,9 @@ SPLIT_METHODS: tuple[str, ...] = ("exact", "hash")
 FLUSH_WINDOWS = 256
 """Windows buffered before the ragged arrays are appended to the file."""
 
-_COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+_COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+"""Level 1: on 1,024 windows of the default mix, 0.29 ms a window to write against level 4's
+0.38 (the parent of ``stars generate --workers 2`` writes alone), 3% larger, as fast to read."""
 _ROW_CHUNK = {"agent": 4096, "step": 2048, "pair": 16384, "walls": 1024, "meta": 65536}
 
 
