@@ -28,7 +28,18 @@ def run(args) -> int:
             print(f"    file: {fam.path}; window {fam.window:g} s at {fam.rate:g} Hz")
             for i, g in enumerate(fam.groups):
                 mix = ", ".join(f"{m}={w:g}" for m, w in g.modes.items())
+                ctx = ""  # the context keys: a linked group takes its leader's label
+                if g.leader:
+                    ctx += f", leader {g.leader} ({g.link}; takes its leader's label)"
+                if g.present < 1.0:
+                    ctx += f", present {g.present:g}"
+                if g.unseen_by_robot:
+                    ctx += ", unseen by the robot"
+                if g.overtake_lane is not None:
+                    ctx += f", overtake lane {g.overtake_lane:g} m"
+                if g.noise != 1.0:
+                    ctx += f", noise x{g.noise:g}"
                 print(f"    group {i} {g.name}: count {g.count[0]}-{g.count[1]}, "
-                      f"speed {g.speed[0]:g}-{g.speed[1]:g} m/s, modes {mix}")
+                      f"speed {g.speed[0]:g}-{g.speed[1]:g} m/s, modes {mix}{ctx}")
     print(f"{len(cat)} families")
     return 0

@@ -31,6 +31,7 @@ step whatever the modes, so a counterfactual that switches one mode keeps every 
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import fields
 from types import SimpleNamespace
 
@@ -152,8 +153,11 @@ class CrowdBehaviour:
         self._tan_turn = np.tan(p.robot_max_turn)
         # the float parameters as 0-d arrays (:func:`_c`) for the per-step arithmetic, and a few
         # expressions of them, evaluated as the code did (1 - a, -range: exact sign moves)
-        q = self._q = SimpleNamespace(**{f.name: _c(getattr(p, f.name)) for f in fields(p)
-                                         if type(getattr(p, f.name)) is float})
+        # (a whole number or a NumPy float given for a float field counts too: the bool
+        # avoid_pass_behind is the one non-numeric field)
+        q = self._q = SimpleNamespace(**{f.name: _c(float(getattr(p, f.name))) for f in fields(p)
+                                         if isinstance(getattr(p, f.name), numbers.Real)
+                                         and not isinstance(getattr(p, f.name), bool | np.bool_)})
         q.one_minus_aniso = _c(1 - p.anisotropy)
         q.neg_agent_range, q.neg_robot_range, q.neg_wall_range = (
             _c(-p.agent_range), _c(-p.robot_range), _c(-p.wall_range))

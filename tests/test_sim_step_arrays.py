@@ -69,3 +69,20 @@ def test_a_0d_operand_gives_the_python_floats_bits():
             assert np.array_equal(got_l.view(np.int64), want_l.view(np.int64)), (op.__name__, x)
         assert np.array_equal(a < cx, a < x) and np.array_equal(a > cx, a > x)
     assert not _c(1.0).flags.writeable  # a shared constant cannot be written by accident
+
+
+def test_whole_number_and_numpy_parameters_step_as_their_floats():
+    # BehaviourParams' float fields given as an int or a NumPy float: the same trajectories
+    from sim.params import BehaviourParams
+
+    def run(**kw):
+        env = CrowdEnv(family="companion_follower", params=BehaviourParams(**kw), num_pedestrians=6)
+        env.reset(seed=3)
+        for _ in range(20):
+            env.step_array(env.builtin_actions())
+        return env.pos.copy(), env.vel.copy()
+
+    ref = run(arrive=1.0, agent_cutoff=3.0)
+    for kw in (dict(arrive=1, agent_cutoff=3), dict(arrive=np.float64(1.0), agent_cutoff=np.float32(3.0))):
+        got = run(**kw)
+        assert all(np.array_equal(a, b) for a, b in zip(got, ref, strict=True)), kw
