@@ -12,10 +12,15 @@
      ``step_width = 0.1``;
    - *pymunk alone* (the floor): the same bodies and walls, velocities set in bulk
      (``pymunk.batch``), 2 steps of 0.05 s, positions read back in bulk.
-2. **Scaling over 3-300 pedestrians** at a constant density (0.15 per m^2: an open square room
+2. **The vector env** (``sim.vector.CrowdVectorEnv``): ``--envs`` episodes of the same starts
+   (seeds 0, 1, ...) stepped in lockstep by one ``step(None)`` (built-in policies, physics,
+   observations, reward), recorded and labelled as above; CPU ms per *episode*-step beside a
+   lone ``CrowdEnv``, PySocialForce and pymunk alone on the seed-0 start, interleaved in one run.
+   pymunk alone is still one space per episode (every episode is its own space either way).
+3. **Scaling over 3-300 pedestrians** at a constant density (0.15 per m^2: an open square room
    that grows with the crowd, its 4 walls, and the same start without walls), the same three
    engines; the log-log slope between neighbouring sizes (1 = linear) and our labelling's share.
-3. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
+4. **Generation**: ``stars generate`` (``sim.generate.generate_store``) windows per CPU-second
    (this process and its workers) with 1 and 2 workers, on the crowded stand-in mix
    (crowd_navigation, robot_crowding, perpendicular_traffic, parallel_traffic) with the balanced
    and the natural label mix, on crowd_navigation alone and on the default (whole catalogue,
@@ -132,6 +137,30 @@ def bench_ours(spec, steps: int, label: bool = True) -> dict:
     return {"steps": steps, "seconds": time.process_time() - t0, "label_seconds": t_label}
 
 
+def bench_vector(specs, steps: int, label: bool = True) -> dict:
+    """``len(specs)`` episodes in one :class:`sim.vector.CrowdVectorEnv`, as :func:`bench_ours`."""
+    from sim.vector import CrowdVectorEnv
+    from stars.labels import label_actions, robot_labels
+
+    venv = CrowdVectorEnv(specs=specs, control_rate=1 / DT, max_cycles=10**9, leave_at_goal=False)
+    venv.reset()
+    b, n = len(specs), specs[0].num_agents
+    buf = np.zeros((b, n, WINDOW_STEPS // 2 + 1, 3))
+    valid = np.ones(buf.shape[1:3], bool)
+    t0 = time.process_time()
+    for k in range(steps):
+        venv.step(None)
+        if k % 2 == 0:
+            j = (k // 2) % buf.shape[2]
+            buf[:, :, j, :2] = venv.pos
+            buf[:, :, j, 2] = venv.heading
+        if label and (k + 1) % WINDOW_STEPS == 0:
+            for e in range(b):
+                label_actions(buf[e], valid, 0, 5.0)
+                robot_labels(buf[e], valid, 0, 5.0, goal=specs[e].goal[0])
+    return {"steps": steps * b, "seconds": time.process_time() - t0}
+
+
 def _psf():
     try:
         logging.disable(logging.CRITICAL)
@@ -240,9 +269,10 @@ def main(argv=None) -> int:
                     help="windows per generation run (default 2048: two full batches of "
                          "sim.generate.BATCH_WINDOWS, so that 2 workers each get a whole one)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per engine; the best counts")
+    ap.add_argument("--envs", type=int, default=16, help="episodes of the vector env table (default 16)")
     ap.add_argument("--sizes", default="3,10,30,100,300", help="pedestrian counts of the scaling table")
     ap.add_argument("--quick", action="store_true", help="fewer steps, windows and repeats (a smoke run)")
-    ap.add_argument("--only", default="env,scaling,generate", help="parts to run (default all three)")
+    ap.add_argument("--only", default="env,vector,scaling,generate", help="parts to run (default all four)")
     ap.add_argument("--json", default=None, help="also write the results here")
     a = ap.parse_args(argv)
     if a.quick:
@@ -253,7 +283,8 @@ def main(argv=None) -> int:
 
     parts = set(a.only.split(","))
     out["load"] = {}
-    for name, table in (("env", _env_table), ("scaling", _scaling_table), ("generate", _generate_table)):
+    for name, table in (("env", _env_table), ("vector", _vector_table), ("scaling", _scaling_table),
+                        ("generate", _generate_table)):
         if name in parts:
             before = os.getloadavg()[0]
             table(a, out)
@@ -284,6 +315,38 @@ def _env_table(a, out):
     if main_row["ratio_vs_pysocialforce"] is not None:
         out["ratio_vs_pysocialforce"] = main_row["ratio_vs_pysocialforce"]
     print("\ntargets at 30: >= 10x PySocialForce with walls, >= 2x without, <= 10x the floor; at 3: >= 1x")
+
+
+def _vector_table(a, out):
+    b = a.envs
+    print(f"\n## Vector env step ({b} episodes in lockstep; {DT} s simulated, best of {a.repeat}, "
+          "CPU ms per episode-step)\n")
+    print("| pedestrians | walls | stars, vector env | stars, lone env | PySocialForce | pymunk alone "
+          "| vector vs lone | vector vs PySocialForce | vector / floor |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
+    for n in (3, N_PEDS):
+        for walls in (True, False):
+            specs = [start_state(n, seed=s, walls=walls) for s in range(b)]
+            vec, lone, theirs, floor = [], [], [], []
+            for _ in range(a.repeat):  # interleaved; the best run of each counts
+                vec.append(bench_vector(specs, a.steps))
+                lone.append(bench_ours(specs[0], a.steps))
+                theirs.append(bench_psf(specs[0], a.steps))
+                floor.append(bench_floor(specs[0], a.steps))
+            v, s1, p, f = (_best(r) for r in (vec, lone, theirs, floor))
+            row = {"pedestrians": n, "walls": walls, "envs": b, "vector": v["ms_per_step"], "lone": s1["ms_per_step"],
+                   "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"],
+                   "ratio_vs_lone": s1["ms_per_step"] / v["ms_per_step"],
+                   "ratio_vs_pysocialforce": p and p["ms_per_step"] / v["ms_per_step"],
+                   "ratio_vs_floor": v["ms_per_step"] / f["ms_per_step"]}
+            rows.append(row)
+            print(f"| {n} | {'60 m' if walls else 'none'} | {row['vector']:.3f} | {row['lone']:.3f} "
+                  f"| {_fmt(row['pysocialforce'])} | {row['pymunk']:.4f} | {row['ratio_vs_lone']:.2f}x "
+                  f"| {_fmt(row['ratio_vs_pysocialforce'], '.2f')}x | {row['ratio_vs_floor']:.1f}x |")
+    out["vector"] = rows
+    print("\ntargets at 30 (per episode-step): >= 10x PySocialForce with walls, >= 2x without, "
+          "<= 10x the floor; at 3: >= 1x")
 
 
 def _scaling_table(a, out):

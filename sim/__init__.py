@@ -1,6 +1,9 @@
 """The crowd simulator: a PettingZoo environment on pymunk, behaviours, rollouts, ``stars generate``.
 
 - :mod:`sim.env` -- ``CrowdEnv``, the ``ParallelEnv`` (robot + pedestrians, walls, pymunk contacts);
+- :mod:`sim.vector` -- ``CrowdVectorEnv``, many such episodes stepped in lockstep, as arrays;
+- :mod:`sim.world`, :mod:`sim.geometry`, :mod:`sim.observe` -- the batched state, its shared
+  pair and wall geometry, the agents' observations;
 - :mod:`sim.behaviours` -- the social-force walker, the five robot-relative modes, the robot's policy;
 - :mod:`sim.rollout` -- ``rollout(env, policies=...)``, robot node attributes, counterfactual pairs;
 - :mod:`sim.generate` -- windows -> labelled ``Scenario`` records -> a store (the ``generate`` verb);

@@ -9,17 +9,14 @@ limit. The physics, the built-in behaviours and the reward are :class:`sim.world
 episode here; batched rollouts step many at once). An agent missing from ``step()``'s actions
 (or given ``None``) takes its built-in behaviour's action for that step.
 
-Observation (``Box``, float32, egocentric: agent ``i``'s body frame, x along its heading)::
-
-    [goal dx, goal dy, own vx, own vy, preferred speed, radius,          6
-     k nearest agents x (dx, dy, dvx, dvy, is_robot, present),           6k
-     m nearest walls x (closest-point dx, dy, present)]                  3m
-
-with k = 6, m = 4 by default (6 + 36 + 12 = 54 values), all built at once from the state's
-shared pair geometry (:mod:`sim.geometry`). The robot's reward per step: progress along its
-route (m), minus 1 per contact, minus the personal-space intrusion (sum over pedestrians of
-``max(0, 1 - gap / 0.5)`` x 0.1), plus 5 on first reaching its goal. Pedestrians' rewards are
-0. Episodes truncate after ``max_cycles`` steps (no terminations).
+Observation (``Box``, float32): agent ``i``'s egocentric view, 6 + 6k + 3m values (k = 6
+neighbours, m = 4 walls by default: 54), laid out in :mod:`sim.observe` and formed there for
+all agents at once from the state's shared pair geometry (:mod:`sim.geometry`). The robot's
+reward per step: progress along its route (m), minus 1 per contact, minus the personal-space
+intrusion (sum over pedestrians of ``max(0, 1 - gap / 0.5)`` x 0.1), plus 5 on first reaching
+its goal. Pedestrians' rewards are 0. Episodes truncate after ``max_cycles`` steps (no
+terminations). :class:`sim.vector.CrowdVectorEnv` steps many such episodes in lockstep, as
+arrays: one step's Python overhead shared by all of them.
 
 ``state()`` is the flat global state ``[N x (x, y, vx, vy, heading, goal x, goal y, active)]``.
 ``render_mode="rgb_array"`` draws a top-down picture with numpy alone; ``"rerun"`` logs every
@@ -36,15 +33,13 @@ from pettingzoo import ParallelEnv
 
 from scenarios.catalogue import PHYSICS_RATE, EpisodeSpec, Family
 from sim.behaviours import BehaviourParams
-from sim.geometry import _c, k_nearest
+from sim.observe import OBS_RANGE, VEL_BOUND, Observer, obs_bounds, obs_dim
 from sim.world import ACTION_BOUND, World
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
-OBS_RANGE = 10.0
-"""Observed relative positions are clipped to +- this (m); farther agents are absent."""
-_RANGE, _INF = _c(OBS_RANGE), _c(np.inf)  # 0-d arrays: cheaper operands than Python floats
-VEL_BOUND = 5.0
+__all__ = ["CrowdEnv", "OBS_RANGE", "STATE_BOUND", "VEL_BOUND", "env", "parallel_env"]
+
 STATE_BOUND = 100.0
 
 
@@ -114,9 +109,8 @@ class CrowdEnv(ParallelEnv):
         self.possible_agents = ["robot"] + [f"ped_{i}" for i in range(n_ped)]
         self.agents: list[str] = []
         n = len(self.possible_agents)
-        self.obs_dim = 6 + 6 * self.k + 3 * self.m
-        lo, hi = self._obs_bounds()
-        self._obs_lo, self._obs_hi = lo.astype(np.float64), hi.astype(np.float64)
+        self.obs_dim = obs_dim(self.k, self.m)
+        lo, hi = obs_bounds(self.k, self.m)
         obs_space = spaces.Box(lo, hi, dtype=np.float32)
         act_space = spaces.Box(-ACTION_BOUND, ACTION_BOUND, shape=(2,), dtype=np.float32)
         # one object per agent, created once: the same object on every call
@@ -129,16 +123,6 @@ class CrowdEnv(ParallelEnv):
         self.world: World | None = None
 
     # -- spaces ----------------------------------------------------------------------------
-    def _obs_bounds(self):
-        own_lo = [-OBS_RANGE, -OBS_RANGE, -VEL_BOUND, -VEL_BOUND, 0.0, 0.0]
-        own_hi = [OBS_RANGE, OBS_RANGE, VEL_BOUND, VEL_BOUND, 3.0, 1.0]
-        nb_lo = [-OBS_RANGE, -OBS_RANGE, -2 * VEL_BOUND, -2 * VEL_BOUND, 0.0, 0.0]
-        nb_hi = [OBS_RANGE, OBS_RANGE, 2 * VEL_BOUND, 2 * VEL_BOUND, 1.0, 1.0]
-        wl_lo, wl_hi = [-OBS_RANGE, -OBS_RANGE, 0.0], [OBS_RANGE, OBS_RANGE, 1.0]
-        lo = np.array(own_lo + nb_lo * self.k + wl_lo * self.m, np.float32)
-        hi = np.array(own_hi + nb_hi * self.k + wl_hi * self.m, np.float32)
-        return lo, hi
-
     def observation_space(self, agent):
         return self._obs_spaces[agent]
 
@@ -177,17 +161,7 @@ class CrowdEnv(ParallelEnv):
                             f"{len(self.possible_agents)}")
         self.spec_now = spec
         self.world = World([spec], self.control_rate, self.params, self.leave_at_goal)
-        n = spec.num_agents
-        self._rows = np.arange(n)
-        self._not_self = ~np.eye(n, dtype=bool)
-        obs_const = np.zeros((n, self.obs_dim))
-        obs_const[:, 4] = np.asarray(spec.speed)
-        obs_const[:, 5] = self.radius
-        kk = self._kk = min(self.k, n - 1)
-        obs_const[:, 11:6 + 6 * kk:6] = 1.0  # a neighbour slot's "present" (cleared when empty)
-        mm = self._mm = min(self.m, self.world.walls.shape[1])
-        obs_const[:, 6 + 6 * self.k + 2:6 + 6 * self.k + 3 * mm:3] = 1.0  # a wall slot's
-        self._obs_const = obs_const
+        self._observer = Observer(self.world, self.k, self.m)
         self.agents = list(self.possible_agents)
         self._log_render()
         return self._observations(), {a: {} for a in self.agents}
@@ -263,61 +237,7 @@ class CrowdEnv(ParallelEnv):
 
     def observe_all(self) -> np.ndarray:
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
-        n, k = len(self.possible_agents), self.k
-        world = self.world
-        pos, vel, active = world.pos[0], world.vel[0], world.active[0]
-        geom = world.geometry()
-        pairs = geom.pairs
-        kk, mm = self._kk, self._mm
-        # every vector an agent sees, in the world frame: goal, own velocity, neighbours'
-        # offsets and relative velocities, closest wall points; then one rotation into its frame
-        vec = np.empty((n, 2 + 2 * kk + mm, 2))
-        np.subtract(world.target[0], pos, out=vec[:, 0])
-        vec[:, 1] = vel
-        if kk > 0:
-            if pairs.dense:
-                nd = pairs.nd[0]
-                ok = nd < _RANGE
-                ok &= self._not_self
-                if not world._all_active:
-                    ok &= active[None, :]
-                idx = np.argsort(np.where(ok, nd, _INF), axis=1, kind="stable")[:, :kk]
-                present = ok[self._rows[:, None], idx]
-            else:
-                idx, present = k_nearest(pos, active, kk, OBS_RANGE)
-            # take: pos[idx]'s values, without fancy indexing's overhead
-            np.subtract(pos.take(idx, 0), pos[:, None, :], out=vec[:, 2:2 + kk])
-            np.subtract(vel.take(idx, 0), vel[:, None, :], out=vec[:, 2 + kk:2 + 2 * kk])
-        if mm > 0:
-            wn = geom.wn[0]  # [W, N], C-contiguous like wx and wy
-            widx = np.argsort(wn, axis=0, kind="stable")[:mm]  # [mm, N] nearest walls
-            widx *= n  # flat indices into [W, N]: wn[widx, cols] is wn.ravel()[widx * N + cols]
-            widx += self._rows
-            near = (wn.reshape(-1).take(widx) < _RANGE).T
-            np.negative(geom.wx[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 0])  # closest point minus agent
-            np.negative(geom.wy[0].reshape(-1).take(widx).T, out=vec[:, 2 + 2 * kk:, 1])
-        heading = world.heading[0]
-        rot_t = np.empty((n, 2, 2))  # transposed rotation by -heading: v_body = v @ rot_t
-        c, s = np.cos(heading, out=rot_t[:, 0, 0]), np.sin(heading, out=rot_t[:, 1, 0])
-        rot_t[:, 1, 1] = c
-        np.negative(s, out=rot_t[:, 0, 1])
-        body = vec @ rot_t
-        # written in place into a copy of the constant part (speed, radius, slot flags)
-        out = self._obs_const.copy()
-        out[:, 0:4] = body[:, :2].reshape(n, 4)
-        if kk > 0:
-            block = out[:, 6:6 + 6 * kk].reshape(n, kk, 6)  # a view
-            block[..., 0:2] = body[:, 2:2 + kk]
-            block[..., 2:4] = body[:, 2 + kk:2 + 2 * kk]
-            block[..., 4] = idx == 0
-            block *= present[..., None]
-        if mm > 0:
-            off = 6 + 6 * k
-            wb = out[:, off:off + 3 * mm].reshape(n, mm, 3)
-            wb[..., 0:2] = body[:, 2 + 2 * kk:]
-            wb *= near[..., None]
-        np.minimum(np.maximum(out, self._obs_lo, out=out), self._obs_hi, out=out)
-        return out.astype(np.float32)
+        return self._observer(self.world)[0]
 
     def state(self) -> np.ndarray:
         goal = self.waypoints[:, -1] if self.spec_now is not None else np.zeros((len(self.possible_agents), 2))
