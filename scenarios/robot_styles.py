@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.catalogue import _check_keys, _fail, _number, _range, read_toml
+from scenarios.schema import _check_keys, _fail, _number, _range, read_toml
 
 STYLES_FILE = Path(__file__).parent / "robot_styles.toml"
 """The built-in profiles (``--robot-style varied``)."""
