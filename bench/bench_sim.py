@@ -12,7 +12,7 @@
      ``step_width = 0.1``;
    - *pymunk alone* (the floor): the same bodies and walls, velocities set in bulk
      (``pymunk.batch``), 2 steps of 0.05 s, positions read back in bulk.
-2. **The vector env** (``sim.vector.CrowdVectorEnv``): ``--envs`` episodes of the same starts
+2. **The vector env** (``sim.vector.CrowdVectorEnv``): ``--envs`` starts of table 1's kind
    (seeds 0, 1, ...) stepped in lockstep by one ``step(None)`` (built-in policies, physics,
    observations, reward), recorded and labelled as above; CPU ms per *episode*-step beside a
    lone ``CrowdEnv``, PySocialForce and pymunk alone on the seed-0 start, interleaved in one run.
@@ -138,7 +138,8 @@ def bench_ours(spec, steps: int, label: bool = True) -> dict:
 
 
 def bench_vector(specs, steps: int, label: bool = True) -> dict:
-    """``len(specs)`` episodes in one :class:`sim.vector.CrowdVectorEnv`, as :func:`bench_ours`."""
+    """``len(specs)`` episodes in one :class:`sim.vector.CrowdVectorEnv`, recorded and labelled
+    as :func:`bench_ours` does; ``steps`` counts episode-steps."""
     from sim.vector import CrowdVectorEnv
     from stars.labels import label_actions, robot_labels
 
@@ -147,6 +148,7 @@ def bench_vector(specs, steps: int, label: bool = True) -> dict:
     b, n = len(specs), specs[0].num_agents
     buf = np.zeros((b, n, WINDOW_STEPS // 2 + 1, 3))
     valid = np.ones(buf.shape[1:3], bool)
+    t_label = 0.0
     t0 = time.process_time()
     for k in range(steps):
         venv.step(None)
@@ -155,10 +157,12 @@ def bench_vector(specs, steps: int, label: bool = True) -> dict:
             buf[:, :, j, :2] = venv.pos
             buf[:, :, j, 2] = venv.heading
         if label and (k + 1) % WINDOW_STEPS == 0:
+            tl = time.process_time()
             for e in range(b):
                 label_actions(buf[e], valid, 0, 5.0)
                 robot_labels(buf[e], valid, 0, 5.0, goal=specs[e].goal[0])
-    return {"steps": steps * b, "seconds": time.process_time() - t0}
+            t_label += time.process_time() - tl
+    return {"steps": steps * b, "seconds": time.process_time() - t0, "label_seconds": t_label}
 
 
 def _psf():
@@ -319,11 +323,11 @@ def _env_table(a, out):
 
 def _vector_table(a, out):
     b = a.envs
-    print(f"\n## Vector env step ({b} episodes in lockstep; {DT} s simulated, best of {a.repeat}, "
+    print(f"\n## Vector env step ({b} episodes in lockstep, {DT} s simulated per step, best of {a.repeat}, "
           "CPU ms per episode-step)\n")
-    print("| pedestrians | walls | stars, vector env | stars, lone env | PySocialForce | pymunk alone "
-          "| vector vs lone | vector vs PySocialForce | vector / floor |")
-    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| pedestrians | walls | stars, vector env | of which labelling | stars, lone env | PySocialForce "
+          "| pymunk alone | vector vs lone | vector vs PySocialForce (higher is better) | vector / floor (lower) |")
+    print("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     rows = []
     for n in (3, N_PEDS):
         for walls in (True, False):
@@ -335,13 +339,15 @@ def _vector_table(a, out):
                 theirs.append(bench_psf(specs[0], a.steps))
                 floor.append(bench_floor(specs[0], a.steps))
             v, s1, p, f = (_best(r) for r in (vec, lone, theirs, floor))
-            row = {"pedestrians": n, "walls": walls, "envs": b, "vector": v["ms_per_step"], "lone": s1["ms_per_step"],
+            row = {"pedestrians": n, "walls": walls, "envs": b, "vector": v["ms_per_step"],
+                   "vector_labelling": 1e3 * v["label_seconds"] / v["steps"], "lone": s1["ms_per_step"],
                    "pysocialforce": p and p["ms_per_step"], "pymunk": f["ms_per_step"],
                    "ratio_vs_lone": s1["ms_per_step"] / v["ms_per_step"],
                    "ratio_vs_pysocialforce": p and p["ms_per_step"] / v["ms_per_step"],
                    "ratio_vs_floor": v["ms_per_step"] / f["ms_per_step"]}
             rows.append(row)
-            print(f"| {n} | {'60 m' if walls else 'none'} | {row['vector']:.3f} | {row['lone']:.3f} "
+            print(f"| {n} | {'60 m' if walls else 'none'} | {row['vector']:.3f} | {row['vector_labelling']:.3f} "
+                  f"| {row['lone']:.3f} "
                   f"| {_fmt(row['pysocialforce'])} | {row['pymunk']:.4f} | {row['ratio_vs_lone']:.2f}x "
                   f"| {_fmt(row['ratio_vs_pysocialforce'], '.2f')}x | {row['ratio_vs_floor']:.1f}x |")
     out["vector"] = rows

@@ -11,7 +11,9 @@ measures both). This is how batched rollouts and ``stars generate`` step the sim
 Each episode is bit for bit what one ``CrowdEnv`` with its spec gives (the same observations,
 rewards and states): the episodes share no state and every draw comes from an episode's own
 streams. One difference, documented on :meth:`CrowdVectorEnv.step`: on a step where any agent
-falls back on its built-in behaviour, the behaviours of all episodes are consulted.
+falls back on its built-in behaviour, the behaviours of all episodes are consulted. Above
+:data:`sim.geometry.DENSE_MAX` agents a lone env forms sparse pairs and a batch dense ones, whose
+sums differ in the last bits: there the two agree closely, not exactly.
 
 Arrays, for ``B`` episodes of ``N`` agents (the robot is agent 0)::
 
@@ -20,8 +22,8 @@ Arrays, for ``B`` episodes of ``N`` agents (the robot is agent 0)::
                     infos {"contact": [B] bool, "goal_reached": [B] bool}
 
 All episodes must share one shape (agents, walls, waypoints: :func:`sim.world.shape_key`), which
-every built-in family gives at a fixed pedestrian count except ``crowd_parting`` (whose crowd
-size varies). There is no autoreset: every episode truncates on the same step, after which
+every built-in family gives at a fixed pedestrian count except ``crowd_parting`` from 7
+pedestrians on (its crowd size varies there). There is no autoreset: every episode truncates on the same step, after which
 :meth:`CrowdVectorEnv.reset` starts the next batch.
 """
 
@@ -41,11 +43,12 @@ class CrowdVectorEnv:
     """``num_envs`` robot-among-pedestrians episodes in lockstep.
 
     Args:
-        num_envs: episodes stepped together (``B``).
-        family: a :class:`Family` (or built-in family name) sampled at each reset, ``B`` specs
-            in turn from the env's generator, with ``num_pedestrians`` pedestrians (default 4).
-        specs: fixed :class:`EpisodeSpec` list instead (every reset starts from them; its
-            length sets ``num_envs``).
+        num_envs: episodes stepped together (``B``; default 8, or ``len(specs)``).
+        family: a :class:`Family` (or built-in family name, default ``circular_crossing``)
+            sampled at each reset, ``B`` specs in turn from the env's generator.
+        num_pedestrians: pedestrians of every sampled episode (default 4).
+        specs: fixed :class:`EpisodeSpec` list instead of a family (every reset starts from
+            them; its length sets ``num_envs``).
         control_rate, max_cycles, k_neighbours, k_walls, params, leave_at_goal: as for
             :class:`sim.env.CrowdEnv`.
     """
@@ -57,6 +60,8 @@ class CrowdVectorEnv:
                  control_rate: float = 10.0, max_cycles: int = 200, k_neighbours: int = 6,
                  k_walls: int = 4, params: BehaviourParams | None = None, leave_at_goal: bool = True):
         if specs is not None:
+            if family is not None:
+                raise UserError("CrowdVectorEnv: give specs or family, not both")
             specs = list(specs)
             if not specs:
                 raise UserError("CrowdVectorEnv: specs is empty")
@@ -75,11 +80,10 @@ class CrowdVectorEnv:
                 if family not in cat:
                     raise UserError(f"CrowdVectorEnv: unknown family {family!r}; known: {', '.join(cat)}")
                 family = cat[family]
-            n_ped = 4 if num_pedestrians is None else int(num_pedestrians)
+            n_ped = 4 if num_pedestrians is None else _whole("num_pedestrians", num_pedestrians, 0)
             num_envs = 8 if num_envs is None else num_envs
-        if int(num_envs) < 1:
-            raise UserError(f"CrowdVectorEnv: num_envs must be >= 1, got {num_envs}")
-        k = PHYSICS_RATE / control_rate
+        num_envs = _whole("num_envs", num_envs, 1)
+        k = PHYSICS_RATE / control_rate if isinstance(control_rate, int | float) and control_rate > 0 else 0.5
         if abs(k - round(k)) > 1e-9 or round(k) < 1:
             raise UserError(f"CrowdVectorEnv: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
         self.num_envs = int(num_envs)
@@ -87,8 +91,8 @@ class CrowdVectorEnv:
         self.family = family
         self.num_peds = n_ped
         self.control_rate = float(control_rate)
-        self.max_cycles = int(max_cycles)
-        self.k, self.m = int(k_neighbours), int(k_walls)
+        self.max_cycles = _whole("max_cycles", max_cycles, 1)
+        self.k, self.m = _whole("k_neighbours", k_neighbours, 0), _whole("k_walls", k_walls, 0)
         self.params = params or BehaviourParams()
         self.leave_at_goal = bool(leave_at_goal)
         self.possible_agents = ["robot"] + [f"ped_{i}" for i in range(n_ped)]
@@ -109,6 +113,8 @@ class CrowdVectorEnv:
 
     @staticmethod
     def _check_shapes(specs, what: str):
+        if not specs:
+            raise UserError(f"CrowdVectorEnv: {what} is empty")
         keys = [shape_key(s) for s in specs]
         if len(set(keys)) > 1:
             raise UserError(f"CrowdVectorEnv: {what} differ in shape (agents, walls, waypoints): "
@@ -120,15 +126,27 @@ class CrowdVectorEnv:
         draws from the family (in turn, from the generator ``seed`` resets)."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        specs = (options or {}).get("specs") or self.fixed_specs
-        if specs is None:
+        options = dict(options or {})
+        given = options.pop("specs", None)
+        if options:
+            raise UserError(f"CrowdVectorEnv.reset: unknown option(s) {', '.join(map(repr, options))}; "
+                            "the one option is 'specs' (a list of num_envs EpisodeSpecs)")
+        n = len(self.possible_agents)
+        if given is not None:
+            specs, what = list(given), "options['specs']"
+        elif self.fixed_specs is not None:
+            specs, what = self.fixed_specs, "specs"
+        else:
             specs = [self.family.sample(self._rng, num_pedestrians=self.num_peds) for _ in range(self.num_envs)]
-            self._check_shapes(specs, f"family {self.family.name!r}'s samples")
-        specs = list(specs)
-        if len(specs) != self.num_envs or specs[0].num_agents != len(self.possible_agents):
-            raise UserError(f"CrowdVectorEnv.reset: {len(specs)} specs of {specs[0].num_agents} agents; "
-                            f"the env holds {self.num_envs} of {len(self.possible_agents)}")
-        self._check_shapes(specs, "specs")
+            what = f"the samples of family {self.family.name}"
+            drawn = sorted({s.num_agents - 1 for s in specs} - {n - 1})
+            if drawn:
+                raise UserError(f"CrowdVectorEnv.reset: family {self.family.name} drew {drawn[0]} pedestrians "
+                                f"for num_pedestrians={self.num_peds} (its crowd size varies)")
+        self._check_shapes(specs, what)
+        if len(specs) != self.num_envs or specs[0].num_agents != n:
+            raise UserError(f"CrowdVectorEnv.reset: {what} holds {len(specs)} episode(s) of {specs[0].num_agents} "
+                            f"agents; the env holds {self.num_envs} of {n}")
         self.specs_now = specs
         self.world = World(specs, self.control_rate, self.params, self.leave_at_goal)
         self._observer = Observer(self.world, self.k, self.m)
@@ -137,15 +155,22 @@ class CrowdVectorEnv:
 
     def builtin_actions(self) -> np.ndarray:
         """``[B, N, 2]`` the built-in policies' desired velocities for the current state."""
-        return self.world.builtin_actions()
+        return self._world().builtin_actions()
 
     def step(self, actions: np.ndarray | None = None):
         """Step every episode with desired velocities ``actions [B, N, 2]`` (m/s, world frame).
 
-        ``None``, or a NaN in an agent's row, takes the built-in behaviour's action for it. On a
-        step where any agent does, the behaviours of every episode are consulted (their timers,
-        triggers and noise advance), so an episode whose agents all acted matches a lone
-        ``CrowdEnv`` only while no other episode falls back that step.
+        ``None``, or a NaN in either component of an agent's row, takes the built-in
+        behaviour's action for it (a lone ``CrowdEnv`` takes it for an agent left out of its
+        dict; a NaN given to it counts as 0). Infinite components are clipped to the action
+        bound. On a step where any agent falls back, the behaviours of every episode are
+        consulted (their timers, triggers and noise streams advance): an episode that gives
+        every action stays equal to a lone ``CrowdEnv``, but once another episode has fallen
+        back on a step where it did not, its own later fallbacks differ from the lone env's.
+
+        Returns ``obs [B, N, D]`` float32, ``rewards [B, N]`` (the robot's in column 0,
+        pedestrians' 0), ``terminations [B, N]`` (all false), ``truncations [B, N]`` and
+        ``infos {"contact": [B], "goal_reached": [B]}``.
         """
         r, contact = self._advance(actions)
         b, n = self.num_envs, len(self.possible_agents)
@@ -161,12 +186,16 @@ class CrowdVectorEnv:
 
     def _advance(self, actions):
         if self._done:
-            raise RuntimeError("step() called on finished episodes; call reset()")
+            raise RuntimeError("step() called before reset() or after truncation; call reset()")
         shape = (self.num_envs, len(self.possible_agents), 2)
         if actions is None:
             v = self.world.builtin_actions()
         else:
-            v = np.asarray(actions, float)
+            try:
+                v = np.asarray(actions, float)
+            except (TypeError, ValueError):
+                raise UserError(f"CrowdVectorEnv.step: actions must be a numeric array {shape} "
+                                f"(NaN: the built-in action), got {type(actions).__name__}") from None
             if v.shape != shape:
                 raise UserError(f"CrowdVectorEnv.step: actions of shape {v.shape}, expected {shape}")
             miss = np.isnan(v).any(-1)
@@ -177,13 +206,25 @@ class CrowdVectorEnv:
         return r, contact
 
     # -- the state -----------------------------------------------------------------------------
-    pos = property(lambda self: self.world.pos, doc="``[B, N, 2]`` positions (m).")
-    vel = property(lambda self: self.world.vel, doc="``[B, N, 2]`` velocities (m/s).")
-    heading = property(lambda self: self.world.heading, doc="``[B, N]`` headings (rad).")
-    active = property(lambda self: self.world.active, doc="``[B, N]`` agents in the scene.")
-    steps = property(lambda self: self.world.steps)
+    def _world(self) -> World:
+        if self.world is None:
+            raise RuntimeError("CrowdVectorEnv: no episodes yet; call reset()")
+        return self.world
+
+    pos = property(lambda self: self._world().pos, doc="``[B, N, 2]`` positions (m).")
+    vel = property(lambda self: self._world().vel, doc="``[B, N, 2]`` velocities (m/s).")
+    heading = property(lambda self: self._world().heading, doc="``[B, N]`` headings (rad).")
+    active = property(lambda self: self._world().active, doc="``[B, N]`` agents in the scene.")
+    gone = property(lambda self: self._world().gone, doc="``[B, N]`` pedestrians that left at their goal.")
+    steps = property(lambda self: self._world().steps, doc="Steps since the last reset.")
 
     def close(self):
         self.world = None
         self._observer = None
         self._done = True
+
+
+def _whole(name: str, v, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+        raise UserError(f"CrowdVectorEnv: {name} must be a whole number >= {lo}, got {v!r}")
+    return int(v)

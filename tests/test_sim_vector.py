@@ -23,39 +23,71 @@ def _lone_steps(spec, robot_acts, max_cycles):
     obs, _ = env.reset(seed=0)
     out = [np.stack([obs[a] for a in env.possible_agents])]
     for act in robot_acts:
-        obs, rew, term, trunc, info = env.step({"robot": act})  # pedestrians: built-in
+        # the robot's action given, NaN left out (its built-in one); pedestrians built-in
+        obs, rew, term, trunc, info = env.step({} if np.isnan(act).any() else {"robot": act})
         out.append((np.stack([obs[a] for a in env.possible_agents]), rew["robot"], info["robot"]["contact"],
-                    info["robot"]["goal_reached"], trunc["robot"], env.pos.copy()))
+                    info["robot"]["goal_reached"], trunc["robot"], env.pos.copy(), env.gone.copy(),
+                    env.wp_index.copy()))
     return out
 
 
-@pytest.mark.parametrize("family,n_ped", [("crowd_navigation", 6), ("door_queue", 5), ("intersection", 3)])
-def test_lockstep_equals_lone_envs_bit_for_bit(family, n_ped):
-    """Observations, rewards, contacts and positions of every episode are a lone env's, exactly
-    (families with walls, via points and a one-pedestrian-or-more crowd)."""
-    b, cycles = 3, 25
+# what each case's 150 steps are known to hold (asserted, so the comparison covers it):
+# c contacts, g the robot reaching its goal, d pedestrians leaving at theirs, w via points
+# passed, a delayed pedestrians appearing
+@pytest.mark.parametrize("family,n_ped,events", [("crowd_navigation", 6, "cgd"), ("door_queue", 5, "gdw"),
+                                                 ("narrow_doorway", 3, "cdw"), ("perpendicular_traffic", 4, "gda")])
+def test_lockstep_equals_lone_envs_bit_for_bit(family, n_ped, events):
+    """Observations, rewards, contacts, goals, positions, departures and via points of every
+    episode are a lone env's, exactly, over 150 steps."""
+    b, cycles = 3, 150
     specs = _specs(family, n_ped, b)
     assert len({shape_key(s) for s in specs}) == 1
-    acts = np.random.default_rng(1).uniform(-1.2, 1.2, (cycles, b, 2))
+    # the robot on its own policy in episode 0, pushed about at random for the first 40 steps
+    # in the others (contacts), then on its own policy (goals)
+    acts = np.full((cycles, b, 2), np.nan)
+    acts[:40, 1:] = np.random.default_rng(1).uniform(-1.5, 1.5, (40, b - 1, 2))
     venv = CrowdVectorEnv(specs=specs, max_cycles=cycles)
     obs0, _ = venv.reset()
     lone = [_lone_steps(s, acts[:, e], cycles) for e, s in enumerate(specs)]
     for e in range(b):
         assert np.array_equal(obs0[e], lone[e][0])
+    seen = np.zeros(5, int)  # contacts, goals, departures, via points passed, appearances
+    hidden = ~venv.active
     for t in range(cycles):
         v = np.full((b, n_ped + 1, 2), np.nan)
         v[:, 0] = acts[t]
         obs, rew, term, trunc, info = venv.step(v)
         for e in range(b):
-            o, r, c, g, tr, pos = lone[e][t + 1]
+            o, r, c, g, tr, pos, gone, wp = lone[e][t + 1]
             assert np.array_equal(obs[e], o), (family, t, e)
             assert rew[e, 0] == r and not rew[e, 1:].any()
             assert info["contact"][e] == c and info["goal_reached"][e] == g
             assert trunc[e].all() == tr and not term.any()
-            assert np.array_equal(venv.pos[e], pos)
+            assert np.array_equal(venv.pos[e], pos) and np.array_equal(venv.gone[e], gone)
+            assert np.array_equal(venv.world.wp_index[e], wp)
+        seen += [info["contact"].sum(), info["goal_reached"].sum(), venv.gone.sum(),
+                 (venv.world.wp_index > 0).sum(), (hidden & venv.active).sum()]
     assert trunc.all()
+    assert all(seen["cgdwa".index(k)] > 0 for k in events), (family, seen)
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(None)
+
+
+def test_an_episode_that_gives_every_action_stays_equal_while_others_fall_back():
+    """Fallbacks in one episode advance every episode's behaviours, but one that gives all its
+    actions never reads them: it stays equal to a lone env."""
+    specs = _specs("robot_crowding", 5, 2, seed=6)
+    rng = np.random.default_rng(2)
+    venv = CrowdVectorEnv(specs=specs, max_cycles=40)
+    venv.reset()
+    env = CrowdEnv(spec=specs[0], max_cycles=40)
+    env.reset(seed=0)
+    for _ in range(40):
+        v = np.full((2, 6, 2), np.nan)
+        v[0] = rng.uniform(-1, 1, (6, 2))  # episode 0: every action; episode 1: built-in
+        obs = venv.step(v)[0]
+        o = env.step({a: v[0, i] for i, a in enumerate(env.possible_agents)})[0]
+        assert np.array_equal(obs[0], np.stack([o[a] for a in env.possible_agents]))
 
 
 def test_builtin_everyone_equals_lone_envs_at_crowd_size():
@@ -93,15 +125,32 @@ def test_above_the_dense_limit_a_batch_agrees_with_sparse_lone_envs():
 
 def test_spaces_are_fixed_objects_and_hold_the_observations():
     venv = CrowdVectorEnv(num_envs=4, family="robot_crowding", num_pedestrians=5, max_cycles=6)
-    assert venv.observation_space is venv.observation_space
-    assert venv.single_observation_space is venv.single_observation_space
-    assert venv.observation_space.shape == (4, 6, venv.obs_dim)
-    assert venv.action_space.shape == (4, 6, 2)
-    obs, _ = venv.reset(seed=3)
-    assert obs.dtype == np.float32 and venv.observation_space.contains(obs)
-    for _ in range(6):
-        obs = venv.step(venv.action_space.sample())[0]
-        assert venv.observation_space.contains(obs)
+    spaces = (venv.observation_space, venv.single_observation_space, venv.action_space, venv.single_action_space)
+    assert venv.observation_space.shape == (4, 6, venv.obs_dim) and venv.action_space.shape == (4, 6, 2)
+    for seed in (3, 4):  # a reset makes no new spaces
+        obs, _ = venv.reset(seed=seed)
+        now = (venv.observation_space, venv.single_observation_space, venv.action_space, venv.single_action_space)
+        assert all(a is b for a, b in zip(spaces, now, strict=True))
+        assert obs.dtype == np.float32 and venv.observation_space.contains(obs)
+        for _ in range(6):
+            obs = venv.step(venv.action_space.sample())[0]
+            assert venv.observation_space.contains(obs)
+
+
+def test_reset_specs_option_and_advance():
+    """``reset(options={"specs"})`` swaps the episodes; ``advance`` is ``step`` without
+    observations (the same rewards and states)."""
+    venv = CrowdVectorEnv(num_envs=2, family="frontal_approach", num_pedestrians=2, max_cycles=20)
+    specs = _specs("frontal_approach", 2, 2, seed=9)
+    other = CrowdVectorEnv(specs=specs, max_cycles=20)
+    venv.reset(seed=0, options={"specs": specs})
+    assert venv.specs_now == specs
+    other.reset()
+    for _ in range(20):
+        r, c = venv.advance(None)
+        _, rew, _, _, info = other.step(None)
+        assert np.array_equal(r, rew[:, 0]) and np.array_equal(c, info["contact"])
+        assert np.array_equal(venv.pos, other.pos)
 
 
 def test_the_same_seed_gives_the_same_bytes():
@@ -119,7 +168,7 @@ def test_the_same_seed_gives_the_same_bytes():
 def test_bad_input_is_refused_by_name():
     with pytest.raises(UserError, match="unknown family 'nope'"):
         CrowdVectorEnv(family="nope")
-    with pytest.raises(UserError, match="num_envs must be >= 1"):
+    with pytest.raises(UserError, match="num_envs must be a whole number >= 1, got 0"):
         CrowdVectorEnv(num_envs=0)
     with pytest.raises(UserError, match="control_rate 7"):
         CrowdVectorEnv(control_rate=7.0)
@@ -129,11 +178,21 @@ def test_bad_input_is_refused_by_name():
         CrowdVectorEnv(specs=[a, b])
     with pytest.raises(UserError, match="num_envs 3 but 1 specs"):
         CrowdVectorEnv(num_envs=3, specs=[a])
-    # crowd_parting's crowd size varies between samples: one vector env cannot hold them
+    # crowd_parting's crowd size varies between samples from 7 pedestrians on
     venv = CrowdVectorEnv(num_envs=16, family="crowd_parting", num_pedestrians=8)
-    with pytest.raises(UserError, match="crowd_parting"):
+    with pytest.raises(UserError, match="family crowd_parting drew"):
         venv.reset(seed=0)
     venv = CrowdVectorEnv(num_envs=2, family="frontal_approach", num_pedestrians=2)
     venv.reset(seed=0)
     with pytest.raises(UserError, match=r"actions of shape \(2, 2\), expected \(2, 3, 2\)"):
         venv.step(np.zeros((2, 2)))
+    with pytest.raises(UserError, match="numeric array .* got dict"):
+        venv.step({"robot": [1.0, 0.0]})
+    with pytest.raises(UserError, match="unknown option"):
+        venv.reset(options={"spec": a})
+    with pytest.raises(UserError, match=r"options\['specs'\] is empty"):
+        venv.reset(options={"specs": []})
+    with pytest.raises(UserError, match="num_envs must be a whole number >= 1, got 2.5"):
+        CrowdVectorEnv(num_envs=2.5)
+    with pytest.raises(UserError, match="specs or family"):
+        CrowdVectorEnv(specs=[a], family="frontal_approach")
