@@ -157,8 +157,11 @@ class CrowdEnv(ParallelEnv):
         if spec is None:
             spec = self.family.sample(self._rng, num_pedestrians=self.num_peds)
         if spec.num_agents != len(self.possible_agents):
+            drew = "" if options.get("spec") or self.fixed_spec is not None else (
+                f" (family {self.family.name} drew {spec.num_agents - 1} pedestrians for num_pedestrians="
+                f"{self.num_peds}: its crowd size varies)")
             raise UserError(f"CrowdEnv.reset: spec has {spec.num_agents} agents, env expects "
-                            f"{len(self.possible_agents)}")
+                            f"{len(self.possible_agents)}{drew}")
         self.spec_now = spec
         self.world = World([spec], self.control_rate, self.params, self.leave_at_goal)
         self._observer = Observer(self.world, self.k, self.m)

@@ -170,3 +170,12 @@ def test_agents_missing_from_actions_keep_their_behaviour():
     # the pedestrians walked (a missing agent no longer stands still); the robot took its command
     assert np.linalg.norm(a.pos[1] - a.spec_now.pos[1]) > 2.0
     assert np.allclose(a.vel[0], robot_cmd, atol=0.1)
+
+
+def test_a_family_that_cannot_draw_the_forced_count_is_named():
+    """crowd_parting's 'near' rows depend on drawn modes, so above 6 pedestrians a forced total
+    can come out short: the reset says which family and what it drew."""
+    from stars.errors import UserError
+
+    with pytest.raises(UserError, match=r"family crowd_parting drew \d+ pedestrians for num_pedestrians=10"):
+        CrowdEnv(family="crowd_parting", num_pedestrians=10).reset(seed=0)
