@@ -38,9 +38,34 @@ from sim.world import ACTION_BOUND, World
 from stars.errors import UserError
 from stars.vocab import ACTIONS
 
-__all__ = ["CrowdEnv", "OBS_RANGE", "STATE_BOUND", "VEL_BOUND", "env", "parallel_env"]
+__all__ = ["CrowdEnv", "OBS_RANGE", "STATE_BOUND", "VEL_BOUND", "control_substeps", "env", "parallel_env",
+           "resolve_family"]
 
 STATE_BOUND = 100.0
+
+
+def resolve_family(family: Family | str | None, who: str) -> Family:
+    """``family`` as a :class:`Family`: itself, a built-in family by name, or (``None``) the
+    default ``circular_crossing``; an unknown name is refused by ``who``."""
+    if family is None:
+        family = "circular_crossing"
+    if isinstance(family, str):
+        from scenarios.catalogue import load_catalogue
+
+        cat = load_catalogue()
+        if family not in cat:
+            raise UserError(f"{who}: unknown family {family!r}; known: {', '.join(cat)}")
+        family = cat[family]
+    return family
+
+
+def control_substeps(control_rate, who: str) -> int:
+    """Physics steps per control period; ``who`` refuses a rate that does not divide 20 Hz."""
+    ok = isinstance(control_rate, int | float) and not isinstance(control_rate, bool) and control_rate > 0
+    k = PHYSICS_RATE / control_rate if ok else 0.5
+    if abs(k - round(k)) > 1e-9 or round(k) < 1:
+        raise UserError(f"{who}: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
+    return int(round(k))
 
 
 class CrowdEnv(ParallelEnv):
@@ -75,22 +100,11 @@ class CrowdEnv(ParallelEnv):
             raise UserError(f"CrowdEnv: unknown render_mode {render_mode!r}; known: "
                             f"{', '.join(self.metadata['render_modes'])} or None")
         if spec is None:
-            if family is None:
-                family = "circular_crossing"
-            if isinstance(family, str):
-                from scenarios.catalogue import load_catalogue
-
-                cat = load_catalogue()
-                if family not in cat:
-                    raise UserError(f"CrowdEnv: unknown family {family!r}; known: {', '.join(cat)}")
-                family = cat[family]
+            family = resolve_family(family, "CrowdEnv")
             n_ped = 4 if num_pedestrians is None else int(num_pedestrians)
         else:
             n_ped = spec.num_agents - 1
-        k = PHYSICS_RATE / control_rate
-        if abs(k - round(k)) > 1e-9 or round(k) < 1:
-            raise UserError(f"CrowdEnv: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
-        self.substeps = int(round(k))
+        self.substeps = control_substeps(control_rate, "CrowdEnv")
         self.dt = self.substeps / PHYSICS_RATE
         self.control_rate = float(control_rate)
         self.fixed_spec = spec

@@ -32,8 +32,9 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from scenarios.catalogue import PHYSICS_RATE, EpisodeSpec, Family
+from scenarios.catalogue import EpisodeSpec, Family
 from sim.behaviours import BehaviourParams
+from sim.env import control_substeps, resolve_family
 from sim.observe import Observer, obs_bounds, obs_dim
 from sim.world import ACTION_BOUND, World, shape_key
 from stars.errors import UserError
@@ -71,21 +72,11 @@ class CrowdVectorEnv:
             n_ped = specs[0].num_agents - 1
             num_envs = len(specs)
         else:
-            if family is None:
-                family = "circular_crossing"
-            if isinstance(family, str):
-                from scenarios.catalogue import load_catalogue
-
-                cat = load_catalogue()
-                if family not in cat:
-                    raise UserError(f"CrowdVectorEnv: unknown family {family!r}; known: {', '.join(cat)}")
-                family = cat[family]
+            family = resolve_family(family, "CrowdVectorEnv")
             n_ped = 4 if num_pedestrians is None else _whole("num_pedestrians", num_pedestrians, 0)
             num_envs = 8 if num_envs is None else num_envs
         num_envs = _whole("num_envs", num_envs, 1)
-        k = PHYSICS_RATE / control_rate if isinstance(control_rate, int | float) and control_rate > 0 else 0.5
-        if abs(k - round(k)) > 1e-9 or round(k) < 1:
-            raise UserError(f"CrowdVectorEnv: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
+        control_substeps(control_rate, "CrowdVectorEnv")
         self.num_envs = int(num_envs)
         self.fixed_specs = specs
         self.family = family
