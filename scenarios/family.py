@@ -117,8 +117,9 @@ class Family:
 
         ``focus``: every pedestrian of a ``focus = true`` group that allows this mode takes it.
         ``mode_weights``: multiplies each group's mixture (a label mix). ``num_pedestrians``
-        forces the total count (spread over the groups in proportion to their largest counts),
-        for fixed-size environments.
+        forces the total count (spread over the groups in proportion to their largest counts;
+        the share of a ``near`` group beyond its partners walks in the next group that starts on
+        its own), for fixed-size environments.
         """
         r = self.robot
         r_start = r.start.sample(rng)
@@ -155,8 +156,16 @@ class Family:
                 h = self.group_index(g.start.group)
                 partners = [first_of[h] + k for k in range(counts[h])
                             if not g.start.only or modes[first_of[h] + k] == ACTIONS.index(g.start.only)]
-                counts[gi] = (min(counts[gi], len(partners)) if num_pedestrians is not None
-                              else len(partners) if there[gi] else 0)
+                if num_pedestrians is not None:
+                    short = counts[gi] - len(partners)
+                    counts[gi] = min(counts[gi], len(partners))
+                    # a forced total holds: who finds no partner walks in the next group
+                    # that starts on its own (none left: the episode comes out short)
+                    later = [k for k in range(gi + 1, len(self.groups)) if self.groups[k].start.kind != "near"]
+                    if short > 0 and later:
+                        counts[later[0]] += short
+                else:
+                    counts[gi] = len(partners) if there[gi] else 0
             c = counts[gi]
             names = [m for m in ACTIONS if g.modes.get(m, 0) > 0]
             w = np.array([g.modes[m] * (1.0 if mode_weights is None else mode_weights.get(m, 0.0))

@@ -173,7 +173,7 @@ class CrowdEnv(ParallelEnv):
         if spec.num_agents != len(self.possible_agents):
             drew = "" if options.get("spec") or self.fixed_spec is not None else (
                 f" (family {self.family.name} drew {spec.num_agents - 1} pedestrians for num_pedestrians="
-                f"{self.num_peds}: its crowd size varies)")
+                f"{self.num_peds}: a forced total it cannot always meet)")
             raise UserError(f"CrowdEnv.reset: spec has {spec.num_agents} agents, env expects "
                             f"{len(self.possible_agents)}{drew}")
         self.spec_now = spec

@@ -22,8 +22,7 @@ Arrays, for ``B`` episodes of ``N`` agents (the robot is agent 0)::
                     infos {"contact": [B] bool, "goal_reached": [B] bool}
 
 All episodes must share one shape (agents, walls, waypoints: :func:`sim.world.shape_key`), which
-every built-in family gives at a fixed pedestrian count except ``crowd_parting`` from 7
-pedestrians on (its crowd size varies there). There is no autoreset: every episode truncates on the same step, after which
+every built-in family gives at a fixed pedestrian count. There is no autoreset: every episode truncates on the same step, after which
 :meth:`CrowdVectorEnv.reset` starts the next batch.
 """
 
@@ -133,7 +132,7 @@ class CrowdVectorEnv:
             drawn = sorted({s.num_agents - 1 for s in specs} - {n - 1})
             if drawn:
                 raise UserError(f"CrowdVectorEnv.reset: family {self.family.name} drew {drawn[0]} pedestrians "
-                                f"for num_pedestrians={self.num_peds} (its crowd size varies)")
+                                f"for num_pedestrians={self.num_peds} (a forced total it cannot always meet)")
         self._check_shapes(specs, what)
         if len(specs) != self.num_envs or specs[0].num_agents != n:
             raise UserError(f"CrowdVectorEnv.reset: {what} holds {len(specs)} episode(s) of {specs[0].num_agents} "

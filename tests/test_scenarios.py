@@ -135,3 +135,14 @@ def test_select_refuses_an_empty_list_of_names():
     first = next(iter(cat))
     assert [f.name for f in select(cat, f" {first} ,")] == [first]
     assert len(select(cat, None)) == len(cat) == len(select(cat, "all"))
+
+
+def test_a_forced_total_is_met_by_every_built_in_family():
+    """``num_pedestrians`` fixes the crowd size (CrowdEnv and the vector env rely on it), also
+    where a 'near' group finds fewer partners than it was given (crowd_parting's stepping-out
+    rows, which only a yielding front pedestrian has): the rest walk in the next group."""
+    for name, fam in load_catalogue().items():
+        for n in (1, 4, 7, 8, 12, 16):
+            rng = np.random.default_rng(n)
+            for _ in range(12):
+                assert fam.sample(rng, num_pedestrians=n).num_agents == n + 1, (name, n)

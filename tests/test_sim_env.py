@@ -173,9 +173,9 @@ def test_agents_missing_from_actions_keep_their_behaviour():
 
 
 def test_a_family_that_cannot_draw_the_forced_count_is_named():
-    """crowd_parting's 'near' rows depend on drawn modes, so above 6 pedestrians a forced total
-    can come out short: the reset says which family and what it drew."""
+    from short_family import parting_rows
+
     from stars.errors import UserError
 
-    with pytest.raises(UserError, match=r"family crowd_parting drew \d+ pedestrians for num_pedestrians=10"):
-        CrowdEnv(family="crowd_parting", num_pedestrians=10).reset(seed=0)
+    with pytest.raises(UserError, match=r"family parting_rows drew \d pedestrians for num_pedestrians=4"):
+        CrowdEnv(family=parting_rows(), num_pedestrians=4).reset(seed=0)

@@ -178,9 +178,11 @@ def test_bad_input_is_refused_by_name():
         CrowdVectorEnv(specs=[a, b])
     with pytest.raises(UserError, match="num_envs 3 but 1 specs"):
         CrowdVectorEnv(num_envs=3, specs=[a])
-    # crowd_parting's crowd size varies between samples from 7 pedestrians on
-    venv = CrowdVectorEnv(num_envs=16, family="crowd_parting", num_pedestrians=8)
-    with pytest.raises(UserError, match="family crowd_parting drew"):
+    # a family whose forced total can come out short (tests/test_sim_env.py)
+    from short_family import parting_rows
+
+    venv = CrowdVectorEnv(num_envs=16, family=parting_rows(), num_pedestrians=4)
+    with pytest.raises(UserError, match="family parting_rows drew"):
         venv.reset(seed=0)
     venv = CrowdVectorEnv(num_envs=2, family="frontal_approach", num_pedestrians=2)
     venv.reset(seed=0)
