@@ -65,7 +65,7 @@ class CrowdVectorEnv:
             specs = list(specs)
             if not specs:
                 raise UserError("CrowdVectorEnv: specs is empty")
-            if num_envs is not None and int(num_envs) != len(specs):
+            if num_envs is not None and num_envs != len(specs):
                 raise UserError(f"CrowdVectorEnv: num_envs {num_envs} but {len(specs)} specs")
             self._check_shapes(specs, "specs")
             n_ped = specs[0].num_agents - 1
