@@ -112,57 +112,60 @@ def crowd_state(n_peds: int, seed: int = 0, walls: bool = True):
         group=np.zeros(n_peds + 1, np.int64))
 
 
+class _Windows:
+    """The state recorded every other step and, every :data:`WINDOW_STEPS`, each episode's
+    window labelled (``stars.labels``), timed apart: what the env tables add to a step."""
+
+    def __init__(self, specs):
+        self.goals = [s.goal[0] for s in specs]
+        self.buf = np.zeros((len(specs), specs[0].num_agents, WINDOW_STEPS // 2 + 1, 3))
+        self.valid = np.ones(self.buf.shape[1:3], bool)
+        self.label_seconds = 0.0
+
+    def after_step(self, k: int, pos, heading, label: bool):
+        """After step ``k``, with ``pos [B, N, 2]`` and ``heading [B, N]``."""
+        from stars.labels import label_actions, robot_labels
+
+        if k % 2 == 0:
+            j = (k // 2) % self.buf.shape[2]
+            self.buf[:, :, j, :2] = pos
+            self.buf[:, :, j, 2] = heading
+        if label and (k + 1) % WINDOW_STEPS == 0:
+            tl = time.process_time()
+            for win, goal in zip(self.buf, self.goals, strict=True):
+                label_actions(win, self.valid, 0, 5.0)
+                robot_labels(win, self.valid, 0, 5.0, goal=goal)
+            self.label_seconds += time.process_time() - tl
+
+
 def bench_ours(spec, steps: int, label: bool = True) -> dict:
+    """One :class:`sim.env.CrowdEnv` stepping ``steps`` times (built-in actions), recorded and labelled."""
     from sim.env import CrowdEnv
-    from stars.labels import label_actions, robot_labels
 
     # everyone stays for the whole run, as in PySocialForce (no one leaves at a goal)
     env = CrowdEnv(spec=spec, control_rate=1 / DT, max_cycles=10**9, leave_at_goal=False)
     env.reset(seed=0)
-    buf = np.zeros((spec.num_agents, WINDOW_STEPS // 2 + 1, 3))
-    valid = np.ones(buf.shape[:2], bool)
-    t_label = 0.0
+    rec = _Windows([spec])
     t0 = time.process_time()
     for k in range(steps):
         env.step_array(env.builtin_actions())
-        if k % 2 == 0:
-            j = (k // 2) % buf.shape[1]
-            buf[:, j, :2] = env.pos
-            buf[:, j, 2] = env.heading
-        if label and (k + 1) % WINDOW_STEPS == 0:
-            tl = time.process_time()
-            label_actions(buf, valid, 0, 5.0)
-            robot_labels(buf, valid, 0, 5.0, goal=spec.goal[0])
-            t_label += time.process_time() - tl
-    return {"steps": steps, "seconds": time.process_time() - t0, "label_seconds": t_label}
+        rec.after_step(k, env.pos[None], env.heading[None], label)
+    return {"steps": steps, "seconds": time.process_time() - t0, "label_seconds": rec.label_seconds}
 
 
 def bench_vector(specs, steps: int, label: bool = True) -> dict:
     """``len(specs)`` episodes in one :class:`sim.vector.CrowdVectorEnv`, recorded and labelled
-    as :func:`bench_ours` does; ``steps`` counts episode-steps."""
+    as :func:`bench_ours` does; the result's ``steps`` counts episode-steps."""
     from sim.vector import CrowdVectorEnv
-    from stars.labels import label_actions, robot_labels
 
     venv = CrowdVectorEnv(specs=specs, control_rate=1 / DT, max_cycles=10**9, leave_at_goal=False)
     venv.reset()
-    b, n = len(specs), specs[0].num_agents
-    buf = np.zeros((b, n, WINDOW_STEPS // 2 + 1, 3))
-    valid = np.ones(buf.shape[1:3], bool)
-    t_label = 0.0
+    rec = _Windows(specs)
     t0 = time.process_time()
     for k in range(steps):
         venv.step(None)
-        if k % 2 == 0:
-            j = (k // 2) % buf.shape[2]
-            buf[:, :, j, :2] = venv.pos
-            buf[:, :, j, 2] = venv.heading
-        if label and (k + 1) % WINDOW_STEPS == 0:
-            tl = time.process_time()
-            for e in range(b):
-                label_actions(buf[e], valid, 0, 5.0)
-                robot_labels(buf[e], valid, 0, 5.0, goal=specs[e].goal[0])
-            t_label += time.process_time() - tl
-    return {"steps": steps * b, "seconds": time.process_time() - t0, "label_seconds": t_label}
+        rec.after_step(k, venv.pos, venv.heading, label)
+    return {"steps": steps * len(specs), "seconds": time.process_time() - t0, "label_seconds": rec.label_seconds}
 
 
 def _psf():

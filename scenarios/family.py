@@ -161,9 +161,10 @@ class Family:
                     counts[gi] = min(counts[gi], len(partners))
                     # a forced total holds: who finds no partner walks in the next group
                     # that starts on its own (none left: the episode comes out short)
-                    later = [k for k in range(gi + 1, len(self.groups)) if self.groups[k].start.kind != "near"]
-                    if short > 0 and later:
-                        counts[later[0]] += short
+                    later = next((k for k in range(gi + 1, len(self.groups))
+                                  if self.groups[k].start.kind != "near"), None)
+                    if short > 0 and later is not None:
+                        counts[later] += short
                 else:
                     counts[gi] = len(partners) if there[gi] else 0
             c = counts[gi]

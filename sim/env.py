@@ -61,11 +61,11 @@ def resolve_family(family: Family | str | None, who: str) -> Family:
 
 def control_substeps(control_rate, who: str) -> int:
     """Physics steps per control period; ``who`` refuses a rate that does not divide 20 Hz."""
-    ok = isinstance(control_rate, int | float) and not isinstance(control_rate, bool) and control_rate > 0
-    k = PHYSICS_RATE / control_rate if ok else 0.5
-    if abs(k - round(k)) > 1e-9 or round(k) < 1:
-        raise UserError(f"{who}: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
-    return int(round(k))
+    if isinstance(control_rate, int | float) and not isinstance(control_rate, bool) and control_rate > 0:
+        k = PHYSICS_RATE / control_rate
+        if abs(k - round(k)) <= 1e-9 and round(k) >= 1:
+            return int(round(k))
+    raise UserError(f"{who}: control_rate {control_rate} Hz must divide {PHYSICS_RATE:g} Hz")
 
 
 class CrowdEnv(ParallelEnv):
@@ -254,7 +254,7 @@ class CrowdEnv(ParallelEnv):
 
     def observe_all(self) -> np.ndarray:
         """``[N, obs_dim]`` float32: every agent's observation from one vectorised state."""
-        return self._observer(self.world)[0]
+        return self._observer()[0]
 
     def state(self) -> np.ndarray:
         goal = self.waypoints[:, -1] if self.spec_now is not None else np.zeros((len(self.possible_agents), 2))

@@ -46,7 +46,7 @@ from sim.windows import (
     to_scenario,
     window_of,
 )
-from stars.errors import UserError
+from stars.errors import UserError, whole_number
 from stars.io import write_json_atomic
 from stars.vocab import ACTIONS, BINARY, NODE_LABEL_CAUSE, NODE_LABEL_OBSERVED, ROBOT_LABELS
 
@@ -385,9 +385,7 @@ def parse_index_range(text: str | None, count: int) -> tuple[int, int]:
 
 
 def _whole(name: str, v, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
-        raise UserError(f"--{name}: expected a whole number >= {lo}, got {v!r}")
-    return int(v)
+    return whole_number(f"--{name}", v, lo)
 
 
 def usable_cpus() -> int:

@@ -43,7 +43,7 @@ def obs_bounds(k: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Observer:
-    """The observations of one world's episodes (built once per world, called every step).
+    """The observations of one world's episodes (built with the world, called every step).
 
     Args:
         world: a :class:`sim.world.World` (``B`` episodes of ``N`` agents, ``W`` walls).
@@ -52,6 +52,7 @@ class Observer:
     """
 
     def __init__(self, world, k: int = 6, m: int = 4):
+        self.world = world
         b, n = world.b, world.n
         self.k, self.m = int(k), int(m)
         self.dim = obs_dim(self.k, self.m)
@@ -72,8 +73,9 @@ class Observer:
         self._pair_off = (np.arange(b) * n * n)[:, None, None] + (self._rows * n)[:, None]
         self._wall_off = (np.arange(b) * world.walls.shape[1] * n)[:, None, None] + self._rows
 
-    def __call__(self, world) -> np.ndarray:
-        """``[B, N, dim]`` float32: every agent's observation of the current state."""
+    def __call__(self) -> np.ndarray:
+        """``[B, N, dim]`` float32: every agent's observation of the world's current state."""
+        world = self.world
         b, n = world.b, world.n
         kk, mm = self._kk, self._mm
         pos, vel = world.pos, world.vel

@@ -36,7 +36,7 @@ from sim.behaviours import BehaviourParams
 from sim.env import control_substeps, resolve_family
 from sim.observe import Observer, obs_bounds, obs_dim
 from sim.world import ACTION_BOUND, World, shape_key
-from stars.errors import UserError
+from stars.errors import UserError, whole_number
 
 
 class CrowdVectorEnv:
@@ -124,8 +124,9 @@ class CrowdVectorEnv:
         n = len(self.possible_agents)
         if given is not None:
             specs, what = list(given), "options['specs']"
+            self._check_shapes(specs, what)
         elif self.fixed_specs is not None:
-            specs, what = self.fixed_specs, "specs"
+            specs, what = self.fixed_specs, "specs"  # checked when the env was made
         else:
             specs = [self.family.sample(self._rng, num_pedestrians=self.num_peds) for _ in range(self.num_envs)]
             what = f"the samples of family {self.family.name}"
@@ -133,7 +134,7 @@ class CrowdVectorEnv:
             if drawn:
                 raise UserError(f"CrowdVectorEnv.reset: family {self.family.name} drew {drawn[0]} pedestrians "
                                 f"for num_pedestrians={self.num_peds} (a forced total it cannot always meet)")
-        self._check_shapes(specs, what)
+            self._check_shapes(specs, what)
         if len(specs) != self.num_envs or specs[0].num_agents != n:
             raise UserError(f"CrowdVectorEnv.reset: {what} holds {len(specs)} episode(s) of {specs[0].num_agents} "
                             f"agents; the env holds {self.num_envs} of {n}")
@@ -141,7 +142,7 @@ class CrowdVectorEnv:
         self.world = World(specs, self.control_rate, self.params, self.leave_at_goal)
         self._observer = Observer(self.world, self.k, self.m)
         self._done = False
-        return self._observer(self.world), {}
+        return self._observer(), {}
 
     def builtin_actions(self) -> np.ndarray:
         """``[B, N, 2]`` the built-in policies' desired velocities for the current state."""
@@ -168,7 +169,7 @@ class CrowdVectorEnv:
         rewards[:, 0] = r
         trunc = np.full((b, n), self._done)
         infos = {"contact": contact, "goal_reached": self.world.goal_reached.copy()}
-        return self._observer(self.world), rewards, np.zeros((b, n), bool), trunc, infos
+        return self._observer(), rewards, np.zeros((b, n), bool), trunc, infos
 
     def advance(self, actions: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` without observations: the robots' rewards ``[B]`` and contacts ``[B]``."""
@@ -215,6 +216,4 @@ class CrowdVectorEnv:
 
 
 def _whole(name: str, v, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
-        raise UserError(f"CrowdVectorEnv: {name} must be a whole number >= {lo}, got {v!r}")
-    return int(v)
+    return whole_number(f"CrowdVectorEnv: {name}", v, lo)

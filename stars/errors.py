@@ -14,5 +14,15 @@ class RecordError(UserError, ValueError):
     """A scenario record (or the data it was built from) is inconsistent."""
 
 
+def whole_number(where: str, v, lo: int) -> int:
+    """``v`` as an int if it is a whole number (not a bool) >= ``lo``; else a ``UserError`` that
+    starts with ``where`` (an option such as ``--count``, or ``Class: field``)."""
+    import numbers
+
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < lo:
+        raise UserError(f"{where}: expected a whole number >= {lo}, got {v!r}")
+    return int(v)
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that every ``finally`` and atomic writer cleans up."""

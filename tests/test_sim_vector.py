@@ -168,7 +168,7 @@ def test_the_same_seed_gives_the_same_bytes():
 def test_bad_input_is_refused_by_name():
     with pytest.raises(UserError, match="unknown family 'nope'"):
         CrowdVectorEnv(family="nope")
-    with pytest.raises(UserError, match="num_envs must be a whole number >= 1, got 0"):
+    with pytest.raises(UserError, match="num_envs: expected a whole number >= 1, got 0"):
         CrowdVectorEnv(num_envs=0)
     with pytest.raises(UserError, match="control_rate 7"):
         CrowdVectorEnv(control_rate=7.0)
@@ -194,7 +194,7 @@ def test_bad_input_is_refused_by_name():
         venv.reset(options={"spec": a})
     with pytest.raises(UserError, match=r"options\['specs'\] is empty"):
         venv.reset(options={"specs": []})
-    with pytest.raises(UserError, match="num_envs must be a whole number >= 1, got 2.5"):
+    with pytest.raises(UserError, match="num_envs: expected a whole number >= 1, got 2.5"):
         CrowdVectorEnv(num_envs=2.5)
     with pytest.raises(UserError, match="specs or family"):
         CrowdVectorEnv(specs=[a], family="frontal_approach")
